@@ -1,0 +1,210 @@
+"""Discrete kinematic bicycle model of the ego car and its closed-form Jacobians.
+
+State ``x = [p_x, p_y, v, theta]`` (m, m, m/s, rad), input ``u = [a, delta]`` (m/s², rad).
+The update is the paper's exact arc update (Sec. II, ego model; DESIGN §5): with curvature
+``kappa = tan(delta) / L`` and travelled distance ``l = v dt + a dt² / 2``,
+
+.. math::
+
+    p_x^+ = p_x + l \\cos(\\theta + \\kappa l / 2)\\,\\mathrm{sinc}(\\kappa l / 2), \\qquad
+    p_y^+ = p_y + l \\sin(\\theta + \\kappa l / 2)\\,\\mathrm{sinc}(\\kappa l / 2),
+
+    v^+ = v + a\\,dt, \\qquad \\theta^+ = \\theta + \\kappa l,
+
+which equals ``(sin(theta + kappa l) - sin(theta)) / kappa`` etc. and is smooth at ``kappa = 0``
+without a branch (``sinc(phi) = sin(phi) / phi``). The car never reverses: under braking the speed
+stops at zero inside the step and ``l`` is the distance to standstill, ``v^2 / (-2 a)``.
+
+This module is pure numpy; it imports no gymnasium.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["KinematicBicycle", "sinc", "sinc_prime"]
+
+_SERIES_EPS = 1e-4
+
+
+def sinc(phi: ArrayLike) -> FloatArray:
+    """Unnormalized sinc, ``sin(phi) / phi`` with ``sinc(0) = 1``.
+
+    Parameters
+    ----------
+    phi : array_like, shape (...)
+        Angle, rad.
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    phi = np.asarray(phi, dtype=float)
+    return np.sinc(phi / np.pi)
+
+
+def sinc_prime(phi: ArrayLike) -> FloatArray:
+    """Derivative of the unnormalized sinc, ``(phi cos phi - sin phi) / phi²``.
+
+    A Taylor series ``-phi/3 + phi³/30`` is used for ``|phi| < 1e-4``, where the closed form loses
+    precision; both agree to machine precision at the switch.
+
+    Parameters
+    ----------
+    phi : array_like, shape (...)
+        Angle, rad.
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    phi = np.asarray(phi, dtype=float)
+    small = np.abs(phi) < _SERIES_EPS
+    safe = np.where(small, 1.0, phi)
+    closed = (safe * np.cos(safe) - np.sin(safe)) / safe**2
+    series = -phi / 3.0 + phi**3 / 30.0
+    return np.where(small, series, closed)
+
+
+@dataclass(frozen=True)
+class KinematicBicycle:
+    """Discrete kinematic bicycle (rear-axle reference point).
+
+    Parameters
+    ----------
+    wheelbase : float
+        Distance between the axles ``L``, m. Must be positive.
+    """
+
+    wheelbase: float
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.wheelbase) or self.wheelbase <= 0.0:
+            raise ValueError(f"wheelbase must be a positive finite number, got {self.wheelbase!r}")
+
+    # ------------------------------------------------------------------ helpers
+    def curvature(self, delta: ArrayLike) -> FloatArray:
+        """Path curvature ``kappa = tan(delta) / L``, 1/m, for steering angle ``delta`` (rad)."""
+        return np.tan(np.asarray(delta, dtype=float)) / self.wheelbase
+
+    @staticmethod
+    def _check_dt(dt: float) -> None:
+        if not np.isfinite(dt) or dt <= 0.0:
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+
+    # --------------------------------------------------------------------- model
+    def step(self, x: ArrayLike, u: ArrayLike, dt: float) -> FloatArray:
+        """One exact step of the bicycle (paper's discrete update, DESIGN §5).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 4)
+            States ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). ``v`` is expected to be >= 0.
+        u : array_like, shape (..., 2)
+            Inputs ``[a, delta]`` (m/s², rad), broadcast against ``x``.
+        dt : float
+            Step length, s.
+
+        Returns
+        -------
+        ndarray, shape (..., 4)
+            Next states. Under braking the car stops at ``v = 0`` inside the step and does not
+            reverse.
+        """
+        self._check_dt(dt)
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        px, py, v, th = np.moveaxis(x, -1, 0)
+        a, delta = np.moveaxis(u, -1, 0)
+        kappa = self.curvature(delta)
+        v_next_free = v + a * dt
+        stops = v_next_free < 0.0
+        # Distance to standstill v²/(-2a); only used where a < 0 (implied by stops and v >= 0).
+        a_safe = np.where(stops, a, -1.0)
+        l_free = v * dt + 0.5 * a * dt * dt
+        ell = np.where(stops, v * v / (-2.0 * a_safe), l_free)
+        v_next = np.where(stops, 0.0, v_next_free)
+        phi = 0.5 * kappa * ell
+        psi = th + phi
+        s = ell * sinc(phi)
+        return np.stack(
+            np.broadcast_arrays(px + s * np.cos(psi), py + s * np.sin(psi), v_next, th + 2.0 * phi),
+            axis=-1,
+        )
+
+    def jacobians(self, x: ArrayLike, u: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+        """Closed-form Jacobians of :meth:`step` without the standstill clamp.
+
+        The linearization is that of the smooth update (``l = v dt + a dt²/2``); it is what the
+        LTV MPC uses along a reference with positive speed.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 4)
+            Linearization states.
+        u : array_like, shape (..., 2)
+            Linearization inputs.
+        dt : float
+            Step length, s.
+
+        Returns
+        -------
+        A : ndarray, shape (..., 4, 4)
+            ``d x^+ / d x``.
+        B : ndarray, shape (..., 4, 2)
+            ``d x^+ / d u``.
+        """
+        self._check_dt(dt)
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        _, _, v, th = np.moveaxis(x, -1, 0)
+        a, delta = np.moveaxis(u, -1, 0)
+        v, th, a, delta = np.broadcast_arrays(v, th, a, delta)
+        kappa = self.curvature(delta)
+        dkappa = 1.0 / (self.wheelbase * np.cos(delta) ** 2)
+        ell = v * dt + 0.5 * a * dt * dt
+        phi = 0.5 * kappa * ell
+        psi = th + phi
+        S = sinc(phi)
+        Sp = sinc_prime(phi)
+        c, sn = np.cos(psi), np.sin(psi)
+
+        def d_pos(dl: FloatArray, dphi: FloatArray, dth: FloatArray) -> tuple[FloatArray, ...]:
+            dpsi = dth + dphi
+            dx = dl * c * S - ell * sn * S * dpsi + ell * c * Sp * dphi
+            dy = dl * sn * S + ell * c * S * dpsi + ell * sn * Sp * dphi
+            return dx, dy
+
+        zeros = np.zeros_like(v)
+        ones = np.ones_like(v)
+        # derivatives of (l, phi, theta) wrt v, theta, a, delta
+        dx_v, dy_v = d_pos(dt * ones, 0.5 * kappa * dt, zeros)
+        dx_t, dy_t = d_pos(zeros, zeros, ones)
+        dx_a, dy_a = d_pos(0.5 * dt * dt * ones, 0.25 * kappa * dt * dt, zeros)
+        dx_d, dy_d = d_pos(zeros, 0.5 * ell * dkappa, zeros)
+
+        shape = v.shape
+        A = np.zeros((*shape, 4, 4))
+        A[..., 0, 0] = 1.0
+        A[..., 1, 1] = 1.0
+        A[..., 2, 2] = 1.0
+        A[..., 3, 3] = 1.0
+        A[..., 0, 2] = dx_v
+        A[..., 1, 2] = dy_v
+        A[..., 0, 3] = dx_t
+        A[..., 1, 3] = dy_t
+        A[..., 3, 2] = kappa * dt
+        B = np.zeros((*shape, 4, 2))
+        B[..., 0, 0] = dx_a
+        B[..., 1, 0] = dy_a
+        B[..., 0, 1] = dx_d
+        B[..., 1, 1] = dy_d
+        B[..., 2, 0] = dt
+        B[..., 3, 0] = 0.5 * kappa * dt * dt
+        B[..., 3, 1] = ell * dkappa
+        return A, B

@@ -1,0 +1,159 @@
+"""Vectorized 2-D shape helpers: car footprints, exact convex-polygon overlap and distance.
+
+All functions broadcast over leading batch dimensions so that the planner can test thousands of
+candidate footprints against occupancy polygons in one call. Polygons are ``(..., k, 2)`` vertex
+arrays in counter-clockwise order (the overlap test does not depend on the orientation).
+
+Pure numpy; imports no gymnasium.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+__all__ = [
+    "box_polygon",
+    "polygon_distance",
+    "polygons_overlap",
+    "rectangle_corners",
+]
+
+
+def rectangle_corners(
+    center: ArrayLike, heading: ArrayLike, length: ArrayLike, width: ArrayLike
+) -> FloatArray:
+    """Corners of oriented rectangles (car footprints), counter-clockwise.
+
+    Parameters
+    ----------
+    center : array_like, shape (..., 2)
+        Rectangle centers, m.
+    heading : array_like, shape (...)
+        Orientation of the long side, rad.
+    length, width : array_like, shape (...)
+        Side lengths, m.
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 2)
+        Corners ``front-right, front-left, rear-left, rear-right`` (CCW).
+    """
+    center = np.asarray(center, dtype=float)
+    heading = np.asarray(heading, dtype=float)
+    half_l = 0.5 * np.asarray(length, dtype=float)
+    half_w = 0.5 * np.asarray(width, dtype=float)
+    c, s = np.cos(heading), np.sin(heading)
+    signs_l = np.array([1.0, 1.0, -1.0, -1.0])
+    signs_w = np.array([-1.0, 1.0, 1.0, -1.0])
+    hl = half_l[..., None] * signs_l
+    hw = half_w[..., None] * signs_w
+    dx = hl * c[..., None] - hw * s[..., None]
+    dy = hl * s[..., None] + hw * c[..., None]
+    return np.stack((center[..., 0:1] + dx, center[..., 1:2] + dy), axis=-1)
+
+
+def box_polygon(lo: ArrayLike, hi: ArrayLike) -> FloatArray:
+    """Axis-aligned boxes as CCW polygons.
+
+    Parameters
+    ----------
+    lo, hi : array_like, shape (..., 2)
+        Lower-left and upper-right corners, m.
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 2)
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    lo, hi = np.broadcast_arrays(lo, hi)
+    return np.stack(
+        (
+            lo,
+            np.stack((hi[..., 0], lo[..., 1]), axis=-1),
+            hi,
+            np.stack((lo[..., 0], hi[..., 1]), axis=-1),
+        ),
+        axis=-2,
+    )
+
+
+def _edge_normals(poly: FloatArray) -> FloatArray:
+    edges = np.roll(poly, -1, axis=-2) - poly
+    return np.stack((-edges[..., 1], edges[..., 0]), axis=-1)
+
+
+def polygons_overlap(p: ArrayLike, q: ArrayLike, margin: float = 0.0) -> BoolArray:
+    """Exact overlap test of convex polygons by the separating-axis theorem.
+
+    Two convex polygons are disjoint iff some edge normal of one of them separates their
+    projections. Touching polygons (a gap of exactly ``margin``) count as overlapping.
+
+    Parameters
+    ----------
+    p : array_like, shape (..., k, 2)
+        Convex polygons.
+    q : array_like, shape (..., m, 2)
+        Convex polygons, broadcast against ``p`` on the leading dimensions.
+    margin : float, optional
+        Extra clearance, m: polygons closer than ``margin`` along every tested axis count as
+        overlapping (a conservative inflation; 0 gives the exact test).
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+    """
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    axes = np.concatenate((_edge_normals(p), _edge_normals(q)), axis=-2)
+    norms = np.linalg.norm(axes, axis=-1, keepdims=True)
+    axes = axes / np.where(norms > 0.0, norms, 1.0)
+    # projections: (..., n_axes, k)
+    pp = np.einsum("...ad,...kd->...ak", axes, p)
+    qq = np.einsum("...ad,...kd->...ak", axes, q)
+    separated = (pp.max(axis=-1) + margin < qq.min(axis=-1)) | (
+        qq.max(axis=-1) + margin < pp.min(axis=-1)
+    )
+    return ~np.any(separated, axis=-1)
+
+
+def _point_segment_distance(pts: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distance of points (..., n, 1, 2) to segments (..., 1, m, 2) from a to b."""
+    ab = b - a
+    denom = np.sum(ab * ab, axis=-1)
+    t = np.sum((pts - a) * ab, axis=-1) / np.where(denom > 0.0, denom, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return np.linalg.norm(pts - closest, axis=-1)
+
+
+def polygon_distance(p: ArrayLike, q: ArrayLike) -> FloatArray:
+    """Euclidean distance between convex polygons, 0 when they overlap.
+
+    For disjoint convex polygons the distance is attained between a vertex of one and an edge of
+    the other, so it is the minimum of all vertex-to-edge distances in both directions.
+
+    Parameters
+    ----------
+    p : array_like, shape (..., k, 2)
+    q : array_like, shape (..., m, 2)
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Distance, m.
+    """
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    d_pq = _point_segment_distance(
+        p[..., :, None, :], q[..., None, :, :], np.roll(q, -1, axis=-2)[..., None, :, :]
+    ).min(axis=(-1, -2))
+    d_qp = _point_segment_distance(
+        q[..., :, None, :], p[..., None, :, :], np.roll(p, -1, axis=-2)[..., None, :, :]
+    ).min(axis=(-1, -2))
+    dist = np.minimum(d_pq, d_qp)
+    return np.where(polygons_overlap(p, q), 0.0, dist)
