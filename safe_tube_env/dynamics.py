@@ -73,7 +73,7 @@ def sinc_prime(phi: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True)
 class KinematicBicycle:
-    """Discrete kinematic bicycle (rear-axle reference point).
+    """Discrete kinematic bicycle; ``(p_x, p_y)`` is the footprint centre (the paper's car position).
 
     Parameters
     ----------
