@@ -82,6 +82,14 @@ def box_polygon(lo: ArrayLike, hi: ArrayLike) -> FloatArray:
     )
 
 
+def _broadcast_polygons(p: ArrayLike, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Broadcast the leading (batch) dimensions of two polygon arrays."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    lead = np.broadcast_shapes(p.shape[:-2], q.shape[:-2])
+    return np.broadcast_to(p, lead + p.shape[-2:]), np.broadcast_to(q, lead + q.shape[-2:])
+
+
 def _edge_normals(poly: FloatArray) -> FloatArray:
     edges = np.roll(poly, -1, axis=-2) - poly
     return np.stack((-edges[..., 1], edges[..., 0]), axis=-1)
@@ -107,8 +115,7 @@ def polygons_overlap(p: ArrayLike, q: ArrayLike, margin: float = 0.0) -> BoolArr
     -------
     ndarray of bool, shape (...)
     """
-    p = np.asarray(p, dtype=float)
-    q = np.asarray(q, dtype=float)
+    p, q = _broadcast_polygons(p, q)
     axes = np.concatenate((_edge_normals(p), _edge_normals(q)), axis=-2)
     norms = np.linalg.norm(axes, axis=-1, keepdims=True)
     axes = axes / np.where(norms > 0.0, norms, 1.0)
@@ -147,8 +154,7 @@ def polygon_distance(p: ArrayLike, q: ArrayLike) -> FloatArray:
     ndarray, shape (...)
         Distance, m.
     """
-    p = np.asarray(p, dtype=float)
-    q = np.asarray(q, dtype=float)
+    p, q = _broadcast_polygons(p, q)
     d_pq = _point_segment_distance(
         p[..., :, None, :], q[..., None, :, :], np.roll(q, -1, axis=-2)[..., None, :, :]
     ).min(axis=(-1, -2))

@@ -183,36 +183,56 @@ class ReferenceLine:
             Arc length of the closest point and signed left offset, m.
         """
         pts = np.asarray(xy, dtype=float)
-        px, py = pts[..., 0], pts[..., 1]
-        best_dist = np.full(px.shape, np.inf)
-        best_s = np.zeros(px.shape)
-        best_d = np.zeros(px.shape)
-        n = len(self._len)
-        for i in range(n):
-            x0, y0, th0 = self._pose0[i]
-            k = self._kappa[i]
-            length = self._len[i]
-            if k == 0.0:
-                tx, ty = np.cos(th0), np.sin(th0)
-                sigma = (px - x0) * tx + (py - y0) * ty
-                d = -(px - x0) * ty + (py - y0) * tx
-            else:
-                cx, cy = x0 - np.sin(th0) / k, y0 + np.cos(th0) / k
-                ux0, uy0 = np.sin(th0) / k, -np.cos(th0) / k
-                ux, uy = px - cx, py - cy
-                ang = np.arctan2(ux0 * uy - uy0 * ux, ux0 * ux + uy0 * uy)
-                sigma = ang / k
-                d = 1.0 / k - np.sign(k) * np.hypot(ux, uy)
-            lo = -np.inf if i == 0 else 0.0
-            hi = np.inf if i == n - 1 else length
-            sig_c = np.clip(sigma, lo, hi)
-            qx, qy, _ = _arc_pose(x0, y0, th0, k, np.clip(sig_c, -1e9, 1e9))
-            dist = np.hypot(px - qx, py - qy)
-            better = dist < best_dist - 1e-12
-            best_dist = np.where(better, dist, best_dist)
-            best_s = np.where(better, self._s0[i] + sig_c, best_s)
-            best_d = np.where(better, d, best_d)
-        return best_s, best_d
+        px = pts[..., 0, None]
+        py = pts[..., 1, None]
+        x0, y0, th0 = self._pose0[:, 0], self._pose0[:, 1], self._pose0[:, 2]
+        k = self._kappa
+        straight = k == 0.0
+        k_safe = np.where(straight, 1.0, k)
+        c0, s0 = np.cos(th0), np.sin(th0)
+        # straight segments: projection on the tangent line
+        sig_line = (px - x0) * c0 + (py - y0) * s0
+        d_line = -(px - x0) * s0 + (py - y0) * c0
+        # arcs: angle about the centre, measured from the start radius
+        ux0, uy0 = s0 / k_safe, -c0 / k_safe
+        ux, uy = px - (x0 - ux0), py - (y0 - uy0)
+        ang = np.arctan2(ux0 * uy - uy0 * ux, ux0 * ux + uy0 * uy)
+        sig_arc = ang / k_safe
+        d_arc = 1.0 / k_safe - np.sign(k_safe) * np.hypot(ux, uy)
+        sigma = np.where(straight, sig_line, sig_arc)
+        d = np.where(straight, d_line, d_arc)
+        lo = np.zeros_like(k)
+        hi = self._len.copy()
+        lo[0], hi[-1] = -np.inf, np.inf
+        sig_c = np.clip(sigma, lo, hi)
+        qx, qy, _ = _arc_pose(x0, y0, th0, k, np.clip(sig_c, -1e9, 1e9))
+        dist2 = (px - qx) ** 2 + (py - qy) ** 2
+        best = np.argmin(dist2, axis=-1)[..., None]
+        s_out = np.take_along_axis(self._s0 + sig_c, best, axis=-1)[..., 0]
+        d_out = np.take_along_axis(d, best, axis=-1)[..., 0]
+        return s_out, d_out
+
+    def offset(self, d: float) -> ReferenceLine:
+        """The parallel curve at lateral offset ``d`` (m, positive left).
+
+        The offset of an arc of curvature ``kappa`` and length ``l`` is an arc of curvature
+        ``kappa / (1 - kappa d)`` and length ``l (1 - kappa d)``.
+
+        Raises
+        ------
+        ValueError
+            If ``d`` reaches the centre of curvature of a segment (``kappa d >= 1``).
+        """
+        segs = []
+        for seg in self.segments:
+            scale = 1.0 - seg.curvature * d
+            if scale <= 0.0:
+                raise ValueError(
+                    f"offset {d} m passes the centre of a segment of radius {1.0 / seg.curvature} m"
+                )
+            segs.append(Segment(seg.length * scale, seg.curvature / scale))
+        x0, y0, th0 = self.start
+        return ReferenceLine(segs, (x0 - d * np.sin(th0), y0 + d * np.cos(th0), th0))
 
     def sample(self, ds: float = 1.0) -> FloatArray:
         """Points along the line at spacing ``ds`` (m), shape (n, 2), for drawing."""

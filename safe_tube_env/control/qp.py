@@ -1,0 +1,199 @@
+"""Dense (condensed) QP assembly for the LTV MPC and the ``qpsolvers`` backend plumbing.
+
+The MPC predicts deviations from the reference, ``dx_k = xbar_k - x_ref_k``, ``du_k = ubar_k -
+u_ref_k``, with the LTV model ``dx_{k+1} = A_k dx_k + B_k du_k + c_k`` (``c_k = f(x_ref_k,
+u_ref_k) - x_ref_{k+1}``). Eliminating the states (condensing) gives, for ``k = 0..N``,
+
+.. math::
+
+    dx_k = \\Phi_k dx_0 + \\Gamma_k dU + C_k, \\quad
+    \\Phi_{k+1} = A_k \\Phi_k,\\ \\Gamma_{k+1} = A_k \\Gamma_k + [0 \\dots B_k \\dots 0],\\
+    C_{k+1} = A_k C_k + c_k,
+
+computed as one cumulative product of the stacked block ``[Phi_k | Gamma_k | C_k]``
+(:func:`prediction_matrices`). Every array lives in a preallocated :class:`QPWorkspace`; the
+constraint rows of all steps are formed by one batched matrix product (no loop over rows).
+
+The QP handed to the solver is ``min 1/2 z^T P z + q^T z  s.t.  G z <= h,  lb <= z <= ub``
+(the ``qpsolvers`` convention).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import qpsolvers
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "DEFAULT_SOLVER_OPTIONS",
+    "SOLVERS",
+    "QPResult",
+    "QPWorkspace",
+    "prediction_matrices",
+    "solve_qp",
+]
+
+SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "clarabel")
+"""Backends supported (and tested) by :func:`solve_qp`."""
+
+DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
+    "daqp": {},
+    # Dense backend, cold start: proxsuite's warm start falsely reports primal infeasibility on
+    # about 1 % of feasible MPC QPs here, so no initvals are ever passed to it.
+    "proxqp": {"backend": "dense", "eps_abs": 1e-9, "eps_rel": 0.0},
+    # OSQP is first order: tight tolerances plus polishing to agree with the active-set solvers.
+    "osqp": {
+        "eps_abs": 1e-9,
+        "eps_rel": 1e-9,
+        "polish": True,
+        "max_iter": 20000,
+        "verbose": False,
+    },
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+}
+"""Per-backend keyword arguments forwarded to ``qpsolvers.solve_qp``."""
+
+
+def prediction_matrices(
+    A: FloatArray, B: FloatArray, c: FloatArray, out: FloatArray
+) -> FloatArray:
+    """Condensed LTV prediction ``dx_k = Phi_k dx_0 + Gamma_k dU + C_k`` by cumulative products.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, n, n)
+        Step Jacobians ``d x_{k+1} / d x_k``.
+    B : ndarray, shape (N, n, m)
+        Step Jacobians ``d x_{k+1} / d u_k``.
+    c : ndarray, shape (N, n)
+        Affine terms ``f(x_ref_k, u_ref_k) - x_ref_{k+1}``.
+    out : ndarray, shape (N + 1, n, n + N m + 1)
+        Preallocated output, overwritten: ``out[k] = [Phi_k | Gamma_k | C_k]``; ``Gamma_k``
+        columns ``j m : (j + 1) m`` multiply ``du_j``.
+
+    Returns
+    -------
+    ndarray
+        ``out``.
+    """
+    N, n, m = B.shape
+    out[0] = 0.0
+    out[0, :, :n] = np.eye(n)
+    for k in range(N):
+        np.matmul(A[k], out[k], out=out[k + 1])
+        out[k + 1, :, n + k * m : n + (k + 1) * m] += B[k]
+        out[k + 1, :, -1] += c[k]
+    return out
+
+
+@dataclass
+class QPWorkspace:
+    """Preallocated arrays of one dense QP ``min 1/2 z'Pz + q'z, G z <= h, lb <= z <= ub``.
+
+    Arrays are reallocated only when the dimensions change (e.g. the IRIS region's number of
+    faces), so that steady-state assembly writes into existing memory.
+
+    Attributes
+    ----------
+    P : ndarray, shape (n_var, n_var)
+    q : ndarray, shape (n_var,)
+    G : ndarray, shape (n_ineq, n_var)
+    h : ndarray, shape (n_ineq,)
+    lb, ub : ndarray, shape (n_var,)
+    """
+
+    n_var: int = 0
+    n_ineq: int = 0
+    P: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    q: FloatArray = field(default_factory=lambda: np.zeros(0))
+    G: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    h: FloatArray = field(default_factory=lambda: np.zeros(0))
+    lb: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ub: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    def ensure(self, n_var: int, n_ineq: int) -> None:
+        """Make the arrays ``(n_var, n_ineq)``-shaped (reallocating only on a change)."""
+        if n_var != self.n_var:
+            self.n_var = n_var
+            self.P = np.zeros((n_var, n_var))
+            self.q = np.zeros(n_var)
+            self.lb = np.zeros(n_var)
+            self.ub = np.zeros(n_var)
+            self.n_ineq = -1
+        if n_ineq != self.n_ineq:
+            self.n_ineq = n_ineq
+            self.G = np.zeros((n_ineq, n_var))
+            self.h = np.zeros(n_ineq)
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Outcome of :func:`solve_qp`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n_var,) or None
+        Minimizer, ``None`` when the backend found none (infeasible, failure, non-finite).
+    found : bool
+        Whether ``x`` is a verified solution (finite and within ``tol`` of every constraint).
+    solve_s : float
+        Wall time of the backend call, s (``qpsolvers`` overhead included).
+    max_violation : float
+        ``max(G x - h, lb - x, x - ub, 0)`` of the returned point (``inf`` if none).
+    """
+
+    x: FloatArray | None
+    found: bool
+    solve_s: float
+    max_violation: float
+
+
+def solve_qp(
+    ws: QPWorkspace,
+    solver: str = "daqp",
+    options: dict[str, Any] | None = None,
+    tol: float = 1e-6,
+) -> QPResult:
+    """Solve the QP held in ``ws`` with a ``qpsolvers`` backend; never raises on solver failure.
+
+    Parameters
+    ----------
+    ws : QPWorkspace
+        The assembled problem.
+    solver : {"daqp", "proxqp", "osqp", "clarabel"}
+        Backend name.
+    options : dict, optional
+        Keyword arguments for the backend, overriding :data:`DEFAULT_SOLVER_OPTIONS`.
+    tol : float, default 1e-6
+        Constraint violation accepted for a returned point (the solvers' own tolerances are
+        tighter; OSQP after polishing is the loosest).
+
+    Returns
+    -------
+    QPResult
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    kwargs = dict(DEFAULT_SOLVER_OPTIONS[solver])
+    if options:
+        kwargs.update(options)
+    G = ws.G if ws.n_ineq > 0 else None
+    h = ws.h if ws.n_ineq > 0 else None
+    t0 = time.perf_counter()
+    try:
+        x = qpsolvers.solve_qp(ws.P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+    except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
+        x = None
+    solve_s = time.perf_counter() - t0
+    if x is None or not np.all(np.isfinite(x)):
+        return QPResult(None, False, solve_s, float("inf"))
+    viol = max(float(np.max(ws.lb - x, initial=0.0)), float(np.max(x - ws.ub, initial=0.0)))
+    if ws.n_ineq > 0:
+        viol = max(viol, float(np.max(ws.G @ x - ws.h, initial=0.0)))
+    return QPResult(np.asarray(x, dtype=float), viol <= tol, solve_s, viol)
