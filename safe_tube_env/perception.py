@@ -18,7 +18,7 @@ FloatArray = NDArray[np.float64]
 __all__ = ["PerceivedObstacle", "Perception"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PerceivedObstacle:
     """A perceived other car.
 
@@ -38,8 +38,20 @@ class PerceivedObstacle:
     width: float
     lane: ReferenceLine | None = None
 
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, PerceivedObstacle):
+            return NotImplemented
+        return (
+            np.array_equal(self.state, other.state)
+            and self.length == other.length
+            and self.width == other.width
+            and self.lane == other.lane
+        )
 
-@dataclass(frozen=True)
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True, eq=False)
 class Perception:
     """Everything the ego car perceives at one instant.
 
@@ -63,3 +75,16 @@ class Perception:
     time: float
     ego_length: float = 5.0
     ego_width: float = 2.0
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Perception):
+            return NotImplemented
+        return (
+            np.array_equal(self.ego, other.ego)
+            and self.obstacles == other.obstacles
+            and self.road == other.road
+            and self.time == other.time
+            and (self.ego_length, self.ego_width) == (other.ego_length, other.ego_width)
+        )
+
+    __hash__ = None  # type: ignore[assignment]

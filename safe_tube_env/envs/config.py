@@ -196,6 +196,9 @@ class EnvConfig:
         Reward weights (see :meth:`SafeTubeEnv._reward`).
     max_time : float or None
         Episode time limit, s (``None``: the scenario's default).
+    traffic_decision_period : float
+        How often the IDM/MOBIL drivers of the other cars choose a new command, s (a multiple of
+        ``dt``; they are integrated every ``dt``).
     """
 
     dt: float = 0.05
@@ -212,6 +215,7 @@ class EnvConfig:
     w_lane: float = 0.3
     w_comfort: float = 0.05
     max_time: float | None = None
+    traffic_decision_period: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("dt", "wheelbase", "ego_length", "ego_width", "v_max", "sensor_range"):
@@ -226,5 +230,11 @@ class EnvConfig:
             val = getattr(self, name)
             if not np.isfinite(val) or val < 0.0:
                 raise ValueError(f"{name} must be finite and non-negative, got {val!r}")
+        ratio = self.traffic_decision_period / self.dt
+        if not np.isfinite(ratio) or ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                "traffic_decision_period must be a positive multiple of dt, got "
+                f"{self.traffic_decision_period} with dt={self.dt}"
+            )
         if self.max_time is not None and (not np.isfinite(self.max_time) or self.max_time <= 0):
             raise ValueError(f"max_time must be positive, got {self.max_time!r}")

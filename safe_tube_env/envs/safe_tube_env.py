@@ -57,7 +57,7 @@ from safe_tube_env.envs.config import (
 from safe_tube_env.envs.rendering import Overlay, Renderer
 from safe_tube_env.envs.scenarios import ScenarioSpec, build_scenario
 from safe_tube_env.envs.traffic import Traffic
-from safe_tube_env.geometry.shapes import polygon_distance, rectangle_corners
+from safe_tube_env.geometry.shapes import polygon_distance_one_to_many, rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle, Perception
 
 FloatArray = NDArray[np.float64]
@@ -122,6 +122,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._perception: Perception | None = None
         self._last_action = np.zeros(2)
         self._sd = (0.0, 0.0)
+        self._frenet = (0.0,) * 7
 
     # ------------------------------------------------------------------ public
     @property
@@ -189,12 +190,13 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._x = self._plant.step(self._x, u_true, dt)
         self._x[3] = float(_wrap(self._x[3]))
         self._traffic.set_ego(self._x)
-        self._traffic.step(dt)
+        every = round(self.config.traffic_decision_period / dt)
+        self._traffic.step(dt, decide=self._steps % every == 0)
         self._t += dt
         self._steps += 1
 
-        collision, min_gap, offroad = self._contacts()
         self._perception = self._perceive()
+        collision, min_gap, offroad = self._contacts()
         rewards = self._reward(act, collision, offroad)
         reward = float(sum(rewards.values()))
         terminated = bool(collision or offroad)
@@ -241,7 +243,9 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _contacts(self) -> tuple[bool, float, bool]:
         """Exact footprint overlap and gap with every car, and the off-road test (true state).
 
-        Also stores the true Frenet coordinates ``self._sd`` used by the reward and termination.
+        Also stores the Frenet coordinates of the true and the perceived ego (``self._frenet``:
+        ``s, d, theta_ref`` true and ``d, theta_ref, kappa(s), kappa(s + 20)`` perceived), used by
+        the reward, the termination and the observation.
         """
         assert self._traffic is not None and self._spec is not None
         ego = rectangle_corners(
@@ -250,16 +254,28 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         states = self._traffic.states()
         if len(states):
             sizes = self._traffic.sizes()
-            cars = rectangle_corners(states[:, :2], states[:, 3], sizes[:, 0], sizes[:, 1])
-            gaps = polygon_distance(ego[None], cars)  # exactly 0 iff the footprints overlap
+            # exact distances only for cars whose bounding-circle lower bound can be the minimum
+            centre = np.hypot(states[:, 0] - self._x[0], states[:, 1] - self._x[1])
+            radius = 0.5 * np.hypot(sizes[:, 0], sizes[:, 1])
+            r_ego = 0.5 * np.hypot(self.config.ego_length, self.config.ego_width)
+            near = np.flatnonzero(centre - radius - r_ego <= centre.min())
+            cars = rectangle_corners(
+                states[near, :2], states[near, 3], sizes[near, 0], sizes[near, 1]
+            )
+            gaps = polygon_distance_one_to_many(ego, cars)  # exactly 0 iff the footprints overlap
             collision = bool(np.any(gaps <= 0.0))
             min_gap = float(gaps.min())
         else:
             collision, min_gap = False, float("inf")
         road = self._spec.ego_road
-        s, d = road.reference.to_frenet(np.vstack((self._x[None, :2], ego)))
+        assert self._perception is not None
+        pts = np.vstack((self._x[None, :2], self._perception.ego[None, :2], ego))
+        s, d = road.reference.to_frenet(pts)
+        _, _, th_ref, kappa = road.reference.evaluate(np.array([s[0], s[1], s[1] + 20.0]))
         self._sd = (float(s[0]), float(d[0]))
-        offroad = bool(np.any((d[1:] < road.d_min) | (d[1:] > road.d_max)))
+        self._frenet = (float(s[0]), float(d[0]), float(th_ref[0]), float(d[1]), float(th_ref[1]),
+                        float(kappa[1]), float(kappa[2]))
+        offroad = bool(np.any((d[2:] < road.d_min) | (d[2:] > road.d_max)))
         return collision, min_gap, offroad
 
     def _perceive(self) -> Perception:
@@ -292,13 +308,9 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _observation(self, p: Perception) -> NDArray[np.float32]:
         road = p.road
-        ref = road.reference
         x, y, v, th = p.ego
-        s, d = ref.to_frenet(p.ego[:2])
-        _, _, th_ref, k_ref = ref.evaluate(s)
-        _, _, _, k_ahead = ref.evaluate(s + 20.0)
-        offsets = np.asarray(road.lane_offsets)
-        d_lane = offsets[np.argmin(np.abs(offsets - d))]
+        _, _, _, d, th_ref, k_ref, k_ahead = self._frenet
+        d_lane = min(road.lane_offsets, key=lambda o: abs(o - d))
         w = road.lane_width
         v_ref = self.spec_scenario.reference_speed
         obs = np.zeros(self.observation_space.shape, dtype=np.float64)
@@ -338,12 +350,10 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         assert self._spec is not None
         cfg = self.config
         road = self._spec.ego_road
-        s, d = self._sd
-        _, _, th_ref, _ = road.reference.evaluate(s)
+        _, d, th_ref = self._frenet[:3]
         v_s = self._x[2] * np.cos(self._x[3] - th_ref)
         v_ref = self._spec.reference_speed
-        offsets = np.asarray(road.lane_offsets)
-        d_lane = offsets[np.argmin(np.abs(offsets - d))]
+        d_lane = min(road.lane_offsets, key=lambda o: abs(o - d))
         return {
             "progress": cfg.w_progress * float(1.0 - min(abs(v_s - v_ref) / v_ref, 2.0)),
             "lane": -cfg.w_lane * float(((d - d_lane) / (0.5 * road.lane_width)) ** 2),

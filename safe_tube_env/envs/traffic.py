@@ -143,12 +143,23 @@ class Traffic:
         self.ego.speed = float(state[2])
         self.ego.heading = float(state[3])
 
-    def step(self, dt: float) -> None:
-        """Advance every other car by ``dt`` seconds (IDM drivers act, then all integrate)."""
+    def step(self, dt: float, decide: bool = True) -> None:
+        """Advance every other car by ``dt`` seconds.
+
+        Parameters
+        ----------
+        dt : float
+            Integration step, s.
+        decide : bool
+            Whether the IDM/MOBIL drivers choose a new command now; otherwise they keep their last
+            one (drivers decide at a lower rate than the integration, like highway-env's
+            policy/simulation frequencies).
+        """
         for car in self.cars:
             kind = car.spec.kind
             if kind == "idm":
-                car.vehicle.act()
+                if decide:
+                    car.vehicle.act()
                 car.vehicle.step(dt)
             elif kind == "constant":
                 car.vehicle.act({"acceleration": 0.0, "steering": 0.0})

@@ -9,6 +9,7 @@ Pure numpy; imports no gymnasium.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -18,6 +19,7 @@ BoolArray = NDArray[np.bool_]
 __all__ = [
     "box_polygon",
     "polygon_distance",
+    "polygon_distance_one_to_many",
     "polygons_overlap",
     "rectangle_corners",
 ]
@@ -116,6 +118,11 @@ def polygons_overlap(p: ArrayLike, q: ArrayLike, margin: float = 0.0) -> BoolArr
     ndarray of bool, shape (...)
     """
     p, q = _broadcast_polygons(p, q)
+    return _sat_overlap(p, q, margin)
+
+
+def _sat_overlap(p: FloatArray, q: FloatArray, margin: float) -> BoolArray:
+    """SAT on already broadcast polygon arrays."""
     axes = np.concatenate((_edge_normals(p), _edge_normals(q)), axis=-2)
     norms = np.linalg.norm(axes, axis=-1, keepdims=True)
     axes = axes / np.where(norms > 0.0, norms, 1.0)
@@ -162,4 +169,77 @@ def polygon_distance(p: ArrayLike, q: ArrayLike) -> FloatArray:
         q[..., :, None, :], p[..., None, :, :], np.roll(p, -1, axis=-2)[..., None, :, :]
     ).min(axis=(-1, -2))
     dist = np.minimum(d_pq, d_qp)
-    return np.where(polygons_overlap(p, q), 0.0, dist)
+    return np.where(_sat_overlap(p, q, 0.0), 0.0, dist)
+
+
+@nb.njit(cache=True)
+def _seg_dist2(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    ex, ey = bx - ax, by - ay
+    den = ex * ex + ey * ey
+    t = ((px - ax) * ex + (py - ay) * ey) / den if den > 0.0 else 0.0
+    t = min(max(t, 0.0), 1.0)
+    dx, dy = px - (ax + t * ex), py - (ay + t * ey)
+    return dx * dx + dy * dy
+
+
+@nb.njit(cache=True)
+def _separated_along_edges(p: FloatArray, q: FloatArray) -> bool:
+    k = p.shape[0]
+    for i in range(k):
+        j = (i + 1) % k
+        nx, ny = -(p[j, 1] - p[i, 1]), p[j, 0] - p[i, 0]
+        pmin, pmax = np.inf, -np.inf
+        for v in range(k):
+            x = nx * p[v, 0] + ny * p[v, 1]
+            pmin, pmax = min(pmin, x), max(pmax, x)
+        qmin, qmax = np.inf, -np.inf
+        for v in range(q.shape[0]):
+            x = nx * q[v, 0] + ny * q[v, 1]
+            qmin, qmax = min(qmin, x), max(qmax, x)
+        if pmax < qmin or qmax < pmin:
+            return True
+    return False
+
+
+@nb.njit(cache=True)
+def _distance_one_to_many(p: FloatArray, qs: FloatArray) -> FloatArray:
+    out = np.empty(qs.shape[0])
+    k = p.shape[0]
+    for n in range(qs.shape[0]):
+        q = qs[n]
+        m = q.shape[0]
+        if not (_separated_along_edges(p, q) or _separated_along_edges(q, p)):
+            out[n] = 0.0
+            continue
+        best = np.inf
+        for i in range(k):
+            for j in range(m):
+                jj = (j + 1) % m
+                best = min(best, _seg_dist2(p[i, 0], p[i, 1], q[j, 0], q[j, 1], q[jj, 0], q[jj, 1]))
+        for j in range(m):
+            for i in range(k):
+                ii = (i + 1) % k
+                best = min(best, _seg_dist2(q[j, 0], q[j, 1], p[i, 0], p[i, 1], p[ii, 0], p[ii, 1]))
+        out[n] = np.sqrt(best)
+    return out
+
+
+def polygon_distance_one_to_many(p: ArrayLike, qs: ArrayLike) -> FloatArray:
+    """Distances from one convex polygon to many, 0 where they overlap (compiled kernel).
+
+    Same result as :func:`polygon_distance` (SAT for overlap, else the minimum vertex-to-edge
+    distance), for the hot path of the environment step.
+
+    Parameters
+    ----------
+    p : array_like, shape (k, 2)
+    qs : array_like, shape (n, m, 2)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Distance, m.
+    """
+    return _distance_one_to_many(
+        np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(qs, dtype=np.float64)
+    )

@@ -19,7 +19,8 @@ disturbance set.  This module implements that learner with bounded per-step cost
   output and query: ``v = L^{-1} k*``, ``mu = v^T z``, ``var_f = k(x*, x*) - v^T v``;
 * hyperparameters fitted by maximizing the log marginal likelihood (R&W eq. 2.30, gradient
   eq. 5.9) with bounded L-BFGS-B on log-parameters, when the window first holds ``min_points``
-  points and then every ``refit_every`` updates, followed by one full refactorization.
+  points and then every ``refit_every`` updates (a few warm-started iterations on at most
+  ``fit_max_points`` evenly strided window points), followed by one full refactorization.
 
 Input features
 --------------
@@ -629,7 +630,7 @@ def _neg_lml_and_grad(
 
 
 class DisturbanceGP:
-    """Online sparse-window GP regression of the 4-D transition residual.
+    """Online sliding-window GP regression of the 4-D transition residual.
 
     The caller feeds ``(x, r)`` pairs, where ``x`` is the perceived state at step k and
     ``r = x_perceived[k+1] - f_nominal(x_perceived[k], u_applied[k])`` (see :func:`state_residual`

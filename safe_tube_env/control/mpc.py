@@ -1,0 +1,1053 @@
+"""Nominal and robust tube MPC for the kinematic bicycle (paper Sec. IV; DESIGN §2, §5).
+
+Both controllers solve the same condensed LTV QP (:mod:`safe_tube_env.control.qp`) over a short
+horizon (default ``N = 5`` at ``dt = 0.05`` s):
+
+* the model is the bicycle linearized along the reference,
+  ``x_{k+1} ≈ f(xr_k, ur_k) + A_k (x_k - xr_k) + B_k (u_k - ur_k)`` (Jacobians from
+  :mod:`safe_tube_env.dynamics`);
+* the cost tracks the reference with heading-frame weights ``Q``, ``R`` and the DARE terminal
+  cost ``P`` (:mod:`safe_tube_env.control.lqr`), or -- in *policy-target* mode, for the safety
+  shield -- mostly penalizes the distance of the applied input to a target input;
+* constraints: the car's footprint in the convex free region ``X_c`` (IRIS), speed in
+  ``[0, v_max]``, heading error ``|theta - theta_ref| <= theta_max``, input box ``U``.
+
+:class:`TubeMPC` is the tube MPC of Mayne, Seron & Raković (2005): the applied input is
+``u = ubar_0 + K (x - xbar_0)`` with the heading-frame LQR gain ``K = K_loc T(theta_ref)``; the
+error ``e = x - xbar`` stays in the RPI set ``Z`` (Raković et al. 2005, outer eps-approximation of
+the mRPI set of ``e+ = A_K e + w``, ``w in W``, computed in the heading frame); the nominal plan
+satisfies the constraints tightened by ``Z`` (support functions, exact: ``b_j - h_Z(H_j)``) and
+``U ⊖ K Z``; and the first nominal state is a decision variable with ``x in xbar_0 ⊕ Z`` written
+in zonotope form ``x = xbar_0 + T^T (c_Z + G ξ)``, ``ξ in [-1, 1]^m``.
+:class:`NominalMPC` is the same QP with ``Z = {0}`` and ``xbar_0 = x``.
+
+Approximations (documented, not hidden)
+---------------------------------------
+* The error model ``e+ = A_K e + w`` is the linearization at straight driving at the design speed
+  (the LQR's model); curvature and speed changes over the 0.25 s horizon and linearization errors
+  are not in ``W`` unless the disturbance estimate (GP residuals) captures them.
+* ``Z`` is computed in the heading frame of ``theta_ref_0``; at step ``k`` the tube cross-section
+  is ``T(theta_ref_k)^T Z``, i.e. the tube turns with the reference.
+* The initial constraint uses ``Z`` exactly when ``Z`` has at most ``init_generators`` generators,
+  otherwise an *inner* zonotope (sums of consecutive, nearly parallel generators of each
+  disturbance direction: a subset of ``Z`` because it fixes some ``ξ_i = ±ξ_j``). Inner is what
+  DESIGN §5 allows: every feasible step still has ``x in xbar_0 ⊕ Z``, so the true state satisfies
+  the untightened constraints for as long as ``w in W``; recursive feasibility of the shifted plan
+  is then not guaranteed by the theory, and a lost feasibility shows as status ``"fallback"``.
+
+Caching of ``Z``
+----------------
+``Z`` (a ~1 ms computation) is cached by a key of quantized values, built so that the cached set is
+conservative for every input mapped to the key:
+
+* ``W`` is rounded **outward** to a grid of ``w_quantum`` per dimension (``lo`` down, ``hi``
+  up): the set used contains the requested one, and RPI for a larger ``W`` implies RPI for ``W``;
+* ``theta_ref`` is rounded to ``heading_quantum`` ``Δ``; the position part of the rotated
+  disturbance ``R(theta)^T w`` differs from ``R(theta_q)^T w`` by at most ``2 sin(Δ/4) |w_pos|``,
+  so ``W_loc`` is inflated by a box of that half-width in both position coordinates;
+* the design speed ``max(v_ref_0, v_floor)`` is rounded to ``speed_quantum``; speed enters the
+  error model itself, so this is a model approximation of the same kind as linearization.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from safe_tube_env.control.invariant import mrpi_zonotope
+from safe_tube_env.control.lqr import HeadingFrameLQR, heading_frame, heading_frame_lqr
+from safe_tube_env.control.qp import SOLVERS, QPWorkspace, prediction_matrices, solve_qp
+from safe_tube_env.dynamics import KinematicBicycle
+from safe_tube_env.geometry import HPolytope, Zonotope
+
+FloatArray = NDArray[np.float64]
+Status = Literal["ok", "fallback", "infeasible"]
+
+__all__ = [
+    "MPCConfig",
+    "MPCSolution",
+    "NominalMPC",
+    "TightenedConstraints",
+    "TubeMPC",
+    "TubeSet",
+    "error_in_tube",
+    "footprint_support",
+    "inner_zonotope",
+    "inputs_from_states",
+    "tighten_constraints",
+]
+
+_N_X = 4
+_N_U = 2
+
+
+@runtime_checkable
+class BoxBound(Protocol):
+    """Anything with ``lo`` and ``hi`` arrays of shape (4,), e.g. ``learning.DisturbanceBound``."""
+
+    @property
+    def lo(self) -> FloatArray: ...  # pragma: no cover - protocol
+
+    @property
+    def hi(self) -> FloatArray: ...  # pragma: no cover - protocol
+
+
+DisturbanceLike = BoxBound | Zonotope | tuple[ArrayLike, ArrayLike]
+
+
+# ----------------------------------------------------------------------------------- config
+def _positive(name: str, value: float) -> None:
+    if not np.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be a finite number in (0, inf), got {value!r}")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    if not np.isfinite(value) or value < 0.0:
+        raise ValueError(f"{name} must be a finite number in [0, inf), got {value!r}")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of :class:`NominalMPC` and :class:`TubeMPC`.
+
+    Parameters
+    ----------
+    horizon : int, default 5
+        Prediction horizon ``N`` (steps), ``>= 1``.
+    dt : float, default 0.05
+        Step, s.
+    wheelbase : float, default 2.85
+        Controller's model wheelbase, m.
+    Q : tuple of 4 floats, default (10, 10, 1, 1)
+        Heading-frame state weights on ``[longitudinal, lateral, speed, heading]`` errors
+        (m⁻², m⁻², (m/s)⁻², rad⁻²), ``>= 0``.
+    R : tuple of 2 floats, default (0.1, 1.0)
+        Input weights on ``[a, delta]`` ((m/s²)⁻², rad⁻²), ``> 0``.
+    v_floor : float, default 3.0
+        Minimum LQR design speed, m/s, ``> 0`` (lateral dynamics are uncontrollable at rest).
+    a_min, a_max : float, default -6.0, 3.0
+        Acceleration bounds, m/s², ``a_min < 0 < a_max``.
+    delta_max : float, default 0.5
+        Steering bound, rad, in ``(0, pi/2)``.
+    v_max : float, default 30.0
+        Speed bound, m/s, ``> 0`` (the lower bound is 0).
+    theta_max : float, default 0.6
+        Heading-error bound ``|theta - theta_ref|``, rad, in ``(0, pi)``.
+    car_length, car_width : float, default 5.0, 2.0
+        Ego footprint, m (the footprint must lie in ``X_c``).
+    perception_error : tuple of 2 floats, default (0, 0)
+        Half-widths of the perception-error box ``N`` on ``(p_x, p_y)``, m (the localization
+        spec); the position constraints are tightened by it (DESIGN §5).
+    perception_heading_error : float, default 0.0
+        Perception error bound on the heading, rad; widens the heading range of the footprint.
+    mrpi_eps : float, default 1e-3
+        Raković's accuracy ``eps`` for ``Z``.
+    mrpi_max_order : float or None, default None
+        Forwarded to :func:`~safe_tube_env.control.invariant.mrpi_zonotope` (``None``: no
+        reduction, the eps-accurate set; tightening cost is linear in the generator count).
+    init_generators : int, default 16
+        Largest number of ``ξ`` variables of the initial constraint (inner zonotope above it).
+    speed_quantum, heading_quantum : float, default 0.5 m/s, 0.035 rad
+        Cache quantization of the design speed and the reference heading, ``> 0``.
+    w_quantum : tuple of 4 floats, default (1e-3, 1e-3, 1e-3, 2e-4)
+        Outward rounding grid of ``W`` per state dimension, ``> 0``.
+    cache_size : int, default 64
+        Number of cached tubes, ``>= 1``.
+    target_weight : float, default 1e4
+        Weight of ``||u - u_target||²`` (inputs normalized by the half-ranges of ``U``) in
+        policy-target mode, ``> 0``.
+    target_tracking_scale : float, default 1e-3
+        Factor on the tracking cost in policy-target mode, ``>= 0``.
+    xi_regularization : float, default 1e-6
+        Small weight on ``||ξ||²`` that makes the QP strictly convex in ``ξ`` (``x̄_0`` depends on
+        ``ξ`` only through 4 dimensions), ``> 0``.
+    solver : str, default "daqp"
+        ``qpsolvers`` backend: one of ``"daqp"``, ``"proxqp"``, ``"osqp"``, ``"clarabel"``.
+    solver_options : tuple of (str, value) pairs, default ()
+        Extra backend options.
+    fallback_heading_gain, fallback_lateral_gain : float, default 1.0, 0.3
+        Gains of the braking lane-holding law ``delta = k_theta (theta_ref - theta) -
+        atan(k_y e_lat / max(v, 1))`` (rad/rad, 1/s).
+    """
+
+    horizon: int = 5
+    dt: float = 0.05
+    wheelbase: float = 2.85
+    Q: tuple[float, float, float, float] = (10.0, 10.0, 1.0, 1.0)
+    R: tuple[float, float] = (0.1, 1.0)
+    v_floor: float = 3.0
+    a_min: float = -6.0
+    a_max: float = 3.0
+    delta_max: float = 0.5
+    v_max: float = 30.0
+    theta_max: float = 0.6
+    car_length: float = 5.0
+    car_width: float = 2.0
+    perception_error: tuple[float, float] = (0.0, 0.0)
+    perception_heading_error: float = 0.0
+    mrpi_eps: float = 1e-3
+    mrpi_max_order: float | None = None
+    init_generators: int = 16
+    speed_quantum: float = 0.5
+    heading_quantum: float = 0.035
+    w_quantum: tuple[float, float, float, float] = (1e-3, 1e-3, 1e-3, 2e-4)
+    cache_size: int = 64
+    target_weight: float = 1e4
+    target_tracking_scale: float = 1e-3
+    xi_regularization: float = 1e-6
+    solver: str = "daqp"
+    solver_options: tuple[tuple[str, Any], ...] = ()
+    fallback_heading_gain: float = 1.0
+    fallback_lateral_gain: float = 0.3
+
+    def __post_init__(self) -> None:
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer in [1, inf), got {self.horizon!r}")
+        if int(self.init_generators) != self.init_generators or self.init_generators < 1:
+            raise ValueError(f"init_generators must be an integer >= 1, got {self.init_generators}")
+        if int(self.cache_size) != self.cache_size or self.cache_size < 1:
+            raise ValueError(f"cache_size must be an integer >= 1, got {self.cache_size!r}")
+        for name in (
+            "dt",
+            "wheelbase",
+            "v_floor",
+            "v_max",
+            "car_length",
+            "car_width",
+            "mrpi_eps",
+            "speed_quantum",
+            "heading_quantum",
+            "target_weight",
+            "xi_regularization",
+        ):
+            _positive(name, float(getattr(self, name)))
+        for name in (
+            "perception_heading_error",
+            "target_tracking_scale",
+            "fallback_heading_gain",
+            "fallback_lateral_gain",
+        ):
+            _nonnegative(name, float(getattr(self, name)))
+        if len(self.Q) != 4 or any(not np.isfinite(q) or q < 0 for q in self.Q):
+            raise ValueError(f"Q must be 4 weights in [0, inf), got {self.Q!r}")
+        if len(self.R) != 2 or any(not np.isfinite(r) or r <= 0 for r in self.R):
+            raise ValueError(f"R must be 2 weights in (0, inf), got {self.R!r}")
+        if not (np.isfinite(self.a_min) and np.isfinite(self.a_max)) or not (
+            self.a_min < 0.0 < self.a_max
+        ):
+            raise ValueError(f"need a_min < 0 < a_max (m/s²), got {self.a_min}, {self.a_max}")
+        if not (0.0 < self.delta_max < np.pi / 2):
+            raise ValueError(f"delta_max must be in (0, pi/2) rad, got {self.delta_max!r}")
+        if not (0.0 < self.theta_max < np.pi):
+            raise ValueError(f"theta_max must be in (0, pi) rad, got {self.theta_max!r}")
+        if len(self.perception_error) != 2 or any(
+            not np.isfinite(p) or p < 0 for p in self.perception_error
+        ):
+            raise ValueError(f"perception_error must be 2 values in [0, inf) m, got "
+                             f"{self.perception_error!r}")
+        if len(self.w_quantum) != 4 or any(not np.isfinite(q) or q <= 0 for q in self.w_quantum):
+            raise ValueError(f"w_quantum must be 4 values in (0, inf), got {self.w_quantum!r}")
+        if self.mrpi_max_order is not None and not self.mrpi_max_order >= 1:
+            raise ValueError(f"mrpi_max_order must be None or >= 1, got {self.mrpi_max_order!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+
+    @property
+    def u_lo(self) -> FloatArray:
+        """Lower input bounds ``[a_min, -delta_max]``, shape (2,)."""
+        return np.array([self.a_min, -self.delta_max])
+
+    @property
+    def u_hi(self) -> FloatArray:
+        """Upper input bounds ``[a_max, delta_max]``, shape (2,)."""
+        return np.array([self.a_max, self.delta_max])
+
+
+# ----------------------------------------------------------------------------- data types
+@dataclass(frozen=True)
+class TubeSet:
+    """A cached tube: LQR gain and RPI set in the heading frame.
+
+    Attributes
+    ----------
+    lqr : HeadingFrameLQR
+        Gain, closed loop and DARE terminal cost at the design speed.
+    Z_local : Zonotope
+        RPI set of ``e_loc+ = A_K e_loc + w_loc`` (heading frame, 4-D).
+    W_local : Zonotope
+        Disturbance set used (quantized outward, rotated, inflated for the heading quantum).
+    G_init : ndarray, shape (4, m_init)
+        Generators of the initial-constraint set ``c_Z + G_init ξ`` (``⊆ Z_local``).
+    init_exact : bool
+        Whether ``G_init`` describes ``Z_local`` exactly.
+    KZ_lo, KZ_hi : ndarray, shape (2,)
+        ``-h_{KZ}(-e_i)`` and ``h_{KZ}(e_i)``: the input tightening.
+    """
+
+    lqr: HeadingFrameLQR
+    Z_local: Zonotope
+    W_local: Zonotope
+    G_init: FloatArray
+    init_exact: bool
+    KZ_lo: FloatArray
+    KZ_hi: FloatArray
+
+
+@dataclass(frozen=True)
+class TightenedConstraints:
+    """The tightened constraints of one solve (the step's certificate data).
+
+    Position rows apply to ``(p̄_x, p̄_y)`` of the nominal plan at each constrained step.
+
+    Attributes
+    ----------
+    steps : ndarray of int, shape (K,)
+        Constrained steps (``0..N`` for the tube, ``1..N`` for the nominal MPC).
+    H : ndarray, shape (n_c, 2)
+        Normals of ``X_c``.
+    b : ndarray, shape (n_c,)
+        Offsets of ``X_c``.
+    b_tight : ndarray, shape (N + 1, n_c)
+        ``b - margin_Z - margin_N - margin_F`` per step.
+    margin_Z : ndarray, shape (N + 1, n_c)
+        ``h_{Z_k}([H_j, 0, 0])`` with ``Z_k = T(theta_ref_k)^T Z``, m.
+    margin_N : ndarray, shape (n_c,)
+        Support of the perception-error box, m.
+    margin_F : ndarray, shape (N + 1, n_c)
+        Support of the footprint over the heading range
+        ``theta_ref_k ± (theta_max + perception_heading_error)``, m.
+    v_bounds : ndarray, shape (2,)
+        Tightened ``[v_lo, v_hi]`` for the nominal speed, m/s.
+    dtheta_bounds : ndarray, shape (2,)
+        Tightened bounds of ``θ̄_k - theta_ref_k``, rad.
+    u_lo, u_hi : ndarray, shape (2,)
+        Tightened input box ``U ⊖ K Z`` for ``ū``.
+    """
+
+    steps: NDArray[np.intp]
+    H: FloatArray
+    b: FloatArray
+    b_tight: FloatArray
+    margin_Z: FloatArray
+    margin_N: FloatArray
+    margin_F: FloatArray
+    v_bounds: FloatArray
+    dtheta_bounds: FloatArray
+    u_lo: FloatArray
+    u_hi: FloatArray
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """Result of :meth:`TubeMPC.solve` / :meth:`NominalMPC.solve`.
+
+    Attributes
+    ----------
+    u : ndarray, shape (2,)
+        Applied input ``ubar_0 + K (x - xbar_0)`` ([m/s², rad]), always finite and in ``U``.
+    ubar : ndarray, shape (N, 2)
+        Nominal inputs.
+    xbar : ndarray, shape (N + 1, 4)
+        Nominal states (for ``"fallback"``: the shifted previous plan, padded with its last entry;
+        for ``"infeasible"``: the reference).
+    status : {"ok", "fallback", "infeasible"}
+        ``"ok"``: QP solved; ``"fallback"``: shifted previous plan with feedback;
+        ``"infeasible"``: braking lane-holding action.
+    timings : dict
+        ``z_s`` (tube lookup/computation), ``assembly_s`` (linearization, tightening, QP
+        assembly), ``solve_s`` (backend call), s.
+    Z : Zonotope
+        Tube cross-section at step 0 in the global frame, ``T(theta_ref_0)^T Z_local``.
+    Z_local : Zonotope
+        The same in the heading frame.
+    K : ndarray, shape (2, 4)
+        Global-frame feedback gain ``K_loc T(theta_ref_0)``.
+    W : Zonotope or None
+        Disturbance set used, heading frame (``None`` for the nominal MPC).
+    constraints : TightenedConstraints or None
+        Tightened constraint data (``None`` if the solve did not get to assembly).
+    u_in_bounds : bool
+        Whether the unclipped applied input was inside ``U`` (to 1e-6); always true for ``"ok"``
+        up to solver tolerance, by the tightening ``U ⊖ K Z``.
+    cost : float
+        QP objective (``nan`` when not ``"ok"``).
+    solver : str
+        Backend used.
+    """
+
+    u: FloatArray
+    ubar: FloatArray
+    xbar: FloatArray
+    status: Status
+    timings: dict[str, float]
+    Z: Zonotope
+    Z_local: Zonotope
+    K: FloatArray
+    W: Zonotope | None
+    constraints: TightenedConstraints | None
+    u_in_bounds: bool
+    cost: float
+    solver: str
+
+
+# ---------------------------------------------------------------------------- geometry helpers
+def footprint_support(
+    directions: ArrayLike,
+    heading_lo: ArrayLike,
+    heading_hi: ArrayLike,
+    length: float,
+    width: float,
+) -> FloatArray:
+    """Support function of a car footprint over a heading interval.
+
+    The footprint is the ``length x width`` rectangle centred at the origin with its long side at
+    heading ``phi``; the returned value is ``max_{phi in [lo, hi]} h_{F(phi)}(n)``, i.e. the
+    support of the union of the rotated footprints (exact, closed form). With
+    ``g(psi) = a |cos psi| + b |sin psi|`` (``a = length/2``, ``b = width/2``,
+    ``psi = angle(n) - phi``) the maximum is ``sqrt(a² + b²)`` if a peak ``±atan2(b, a) + k pi``
+    falls in the interval, else the larger end value.
+
+    Parameters
+    ----------
+    directions : array_like, shape (..., 2)
+        Directions ``n`` (any length; the result scales with ``|n|``).
+    heading_lo, heading_hi : array_like, shape (...)
+        Heading interval, rad, ``lo <= hi``.
+    length, width : float
+        Footprint size, m.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Support values, m times ``|n|``.
+    """
+    n = np.asarray(directions, dtype=float)
+    lo = np.asarray(heading_lo, dtype=float)
+    hi = np.asarray(heading_hi, dtype=float)
+    a, b = 0.5 * length, 0.5 * width
+    rho = np.hypot(n[..., 0], n[..., 1])
+    alpha = np.arctan2(n[..., 1], n[..., 0])
+    psi1 = alpha - hi
+    psi2 = alpha - lo
+
+    def g(psi: FloatArray) -> FloatArray:
+        return np.asarray(a * np.abs(np.cos(psi)) + b * np.abs(np.sin(psi)))
+
+    beta = np.arctan2(b, a)
+    peak = np.zeros(np.broadcast(psi1, psi2).shape, dtype=bool)
+    for off in (beta, -beta):
+        last = np.floor((psi2 - off) / np.pi) * np.pi + off
+        peak |= last >= psi1
+    val = np.where(peak, np.hypot(a, b), np.maximum(g(psi1), g(psi2)))
+    return np.asarray(rho * val)
+
+
+def inner_zonotope(Z: Zonotope, max_generators: int, block: int) -> tuple[FloatArray, bool]:
+    """Generators of an inner zonotope ``c + G' ξ ⊆ Z`` with at most ``max_generators`` columns.
+
+    ``Z``'s generators are taken as consecutive blocks of ``block`` columns (the Raković sum
+    ``[G_W, A G_W, A² G_W, ...]``); for each of the ``block`` disturbance directions the sequence
+    ``A^i g_j`` is cut into ``q = max_generators // block`` runs of about equal total norm and each
+    run is replaced by its sign-aligned sum. Fixing ``ξ_i = ±ξ_r`` within a run describes a subset
+    of ``Z``. If ``Z`` already has ``<= max_generators`` generators it is returned exactly; if the
+    block structure does not fit, the ``max_generators`` longest generators are kept (also a
+    subset).
+
+    Returns
+    -------
+    G : ndarray, shape (n, m')
+    exact : bool
+        Whether ``G`` is ``Z``'s generator matrix.
+    """
+    G = Z.generators
+    m = G.shape[1]
+    if m <= max_generators:
+        return np.array(G), True
+    q = max_generators // block if block > 0 else 0
+    if q < 1 or m % block != 0:
+        keep = np.argsort(-np.linalg.norm(G, axis=0))[:max_generators]
+        return np.array(G[:, np.sort(keep)]), False
+    s = m // block
+    blocks = G.reshape(G.shape[0], s, block)  # [:, i, j] = A^i g_j
+    out = np.zeros((G.shape[0], block, q))
+    norms = np.linalg.norm(blocks, axis=0)  # (s, block)
+    for j in range(block):
+        cum = np.cumsum(norms[:, j])
+        total = cum[-1]
+        if total <= 0.0:
+            continue
+        run = np.minimum((q * (cum - 0.5 * norms[:, j]) / total).astype(int), q - 1)
+        for r in range(q):
+            sel = blocks[:, run == r, j]
+            if sel.shape[1] == 0:
+                continue
+            ref = sel[:, 0]
+            sign = np.where(ref @ sel >= 0.0, 1.0, -1.0)
+            out[:, j, r] = sel @ sign
+    Gi = out.reshape(G.shape[0], block * q)
+    Gi = Gi[:, np.linalg.norm(Gi, axis=0) > 0.0]
+    return Gi, False
+
+
+def error_in_tube(
+    x_true: ArrayLike,
+    xbar: ArrayLike,
+    Z: Zonotope,
+    theta_ref: float | None = None,
+    tol: float = 1e-7,
+) -> bool:
+    """Whether ``x_true - xbar`` lies in the tube cross-section (exact LP membership).
+
+    Parameters
+    ----------
+    x_true, xbar : array_like, shape (4,)
+        State and nominal state.
+    Z : Zonotope
+        Tube set: in the heading frame of ``theta_ref`` (``MPCSolution.Z_local``) when
+        ``theta_ref`` is given, else in the global frame (``MPCSolution.Z``).
+    theta_ref : float, optional
+        Reference heading of the frame of ``Z``, rad.
+    tol : float
+        Relative slack on the zonotope's ``ξ`` scale.
+    """
+    e = np.asarray(x_true, dtype=float) - np.asarray(xbar, dtype=float)
+    if theta_ref is not None:
+        e = heading_frame(theta_ref) @ e
+    return bool(Z.contains(e, tol=tol))
+
+
+def inputs_from_states(x_ref: ArrayLike, dt: float, wheelbase: float) -> FloatArray:
+    """Reference inputs that reproduce a state trajectory's speed and heading changes.
+
+    ``a_k = (v_{k+1} - v_k) / dt``; ``delta_k = atan(L kappa_k)`` with
+    ``kappa_k = wrap(theta_{k+1} - theta_k) / l_k`` and ``l_k = v_k dt + a_k dt² / 2`` (0 where
+    the car barely moves, ``l_k < 1e-6`` m).
+
+    Parameters
+    ----------
+    x_ref : array_like, shape (N + 1, 4)
+        Reference states.
+    dt : float
+        Step, s.
+    wheelbase : float
+        Wheelbase ``L``, m.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+    """
+    xr = np.asarray(x_ref, dtype=float)
+    a = np.diff(xr[:, 2]) / dt
+    dth = np.angle(np.exp(1j * np.diff(xr[:, 3])))
+    ell = xr[:-1, 2] * dt + 0.5 * a * dt * dt
+    moving = ell > 1e-6
+    kappa = np.where(moving, dth / np.where(moving, ell, 1.0), 0.0)
+    return np.column_stack([a, np.arctan(wheelbase * kappa)])
+
+
+def _wrap(angle: FloatArray | float) -> FloatArray:
+    return np.asarray(np.mod(np.asarray(angle) + np.pi, 2.0 * np.pi) - np.pi)
+
+
+def _box_of(W: DisturbanceLike) -> tuple[FloatArray, FloatArray]:
+    if isinstance(W, Zonotope):
+        return W.box_hull()
+    if isinstance(W, tuple):
+        lo, hi = (np.asarray(v, dtype=float).reshape(-1) for v in W)
+    else:
+        lo = np.asarray(W.lo, dtype=float).reshape(-1)
+        hi = np.asarray(W.hi, dtype=float).reshape(-1)
+    if lo.shape != (_N_X,) or hi.shape != (_N_X,) or not np.all(lo <= hi):
+        raise ValueError(f"W must be a box with lo <= hi of shape (4,), got {lo}, {hi}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("W must be finite")
+    return lo, hi
+
+
+def tighten_constraints(
+    H: FloatArray,
+    b: FloatArray,
+    Z_local: Zonotope,
+    theta_ref: FloatArray,
+    config: MPCConfig,
+    KZ_lo: FloatArray,
+    KZ_hi: FloatArray,
+    steps: NDArray[np.intp],
+) -> TightenedConstraints:
+    """Tighten ``X_c``, ``V``, ``Theta`` by ``Z`` and ``U`` by ``K Z`` (support functions, exact).
+
+    Parameters
+    ----------
+    H, b : ndarray, shapes (n_c, 2), (n_c,)
+        ``X_c = {p : H p <= b}``.
+    Z_local : Zonotope
+        Tube set in the heading frame (``{0}`` for the nominal MPC).
+    theta_ref : ndarray, shape (N + 1,)
+        Reference headings, rad.
+    config : MPCConfig
+    KZ_lo, KZ_hi : ndarray, shape (2,)
+        ``-h_{KZ}(-e_i)``, ``h_{KZ}(e_i)``.
+    steps : ndarray of int
+        Constrained steps (recorded).
+
+    Returns
+    -------
+    TightenedConstraints
+    """
+    c = Z_local.center
+    G = Z_local.generators
+    cth, sth = np.cos(theta_ref), np.sin(theta_ref)
+    # Direction [H_j, 0, 0] seen in the local frame of step k: R_k^T H_j^T, i.e. rows H_j R_k.
+    D0 = H[None, :, 0] * cth[:, None] + H[None, :, 1] * sth[:, None]
+    D1 = -H[None, :, 0] * sth[:, None] + H[None, :, 1] * cth[:, None]
+    margin_Z = D0 * c[0] + D1 * c[1]
+    if G.shape[1]:
+        margin_Z = margin_Z + np.abs(D0[..., None] * G[0] + D1[..., None] * G[1]).sum(axis=-1)
+    pe = np.asarray(config.perception_error)
+    margin_N = np.abs(H) @ pe
+    spread = config.theta_max + config.perception_heading_error
+    margin_F = footprint_support(
+        H[None, :, :],
+        (theta_ref - spread)[:, None],
+        (theta_ref + spread)[:, None],
+        config.car_length,
+        config.car_width,
+    )
+    b_tight = b[None, :] - margin_Z - margin_N[None, :] - margin_F
+    gabs = np.abs(G).sum(axis=1) if G.shape[1] else np.zeros(_N_X)
+    v_bounds = np.array([0.0 + (-c[2] + gabs[2]), config.v_max - (c[2] + gabs[2])])
+    dtheta_bounds = np.array(
+        [-config.theta_max + (-c[3] + gabs[3]), config.theta_max - (c[3] + gabs[3])]
+    )
+    return TightenedConstraints(
+        steps=steps,
+        H=H,
+        b=b,
+        b_tight=b_tight,
+        margin_Z=margin_Z,
+        margin_N=margin_N,
+        margin_F=margin_F,
+        v_bounds=v_bounds,
+        dtheta_bounds=dtheta_bounds,
+        u_lo=config.u_lo - KZ_lo,
+        u_hi=config.u_hi - KZ_hi,
+    )
+
+
+# --------------------------------------------------------------------------------- the MPC
+@dataclass
+class _Plan:
+    ubar: FloatArray
+    xbar: FloatArray
+    used: int = 0
+
+
+@dataclass
+class _Buffers:
+    pred: FloatArray = field(default_factory=lambda: np.zeros(0))
+    S: FloatArray = field(default_factory=lambda: np.zeros(0))
+    QS: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+
+class _LTVMPC:
+    """Shared machinery of :class:`NominalMPC` and :class:`TubeMPC` (``robust`` switches)."""
+
+    robust: bool = False
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        self.config = config if config is not None else MPCConfig()
+        self.model = KinematicBicycle(self.config.wheelbase)
+        self._lqr_cache: OrderedDict[int, HeadingFrameLQR] = OrderedDict()
+        self._tube_cache: OrderedDict[tuple[Any, ...], TubeSet] = OrderedDict()
+        self._ws = QPWorkspace()
+        self._buf = _Buffers()
+        self._plan: _Plan | None = None
+        self._Qloc = np.diag(np.asarray(self.config.Q, dtype=float))
+        self._Rloc = np.diag(np.asarray(self.config.R, dtype=float))
+        half = 0.5 * (self.config.u_hi - self.config.u_lo)
+        self._Wt = self.config.target_weight * np.diag(1.0 / half**2)
+        self._zero_Z = Zonotope(np.zeros(_N_X), np.zeros((_N_X, 0)))
+        self._S_view = np.zeros((0, _N_X, 0))
+        self._s_view = np.zeros((0, _N_X))
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the previous plan (warm/fallback state); caches of gains and tubes are kept."""
+        self._plan = None
+
+    # ------------------------------------------------------------------ gains and tubes
+    def lqr(self, v_ref: float) -> HeadingFrameLQR:
+        """Heading-frame LQR at the quantized design speed ``max(v_ref, v_floor)`` (cached)."""
+        cfg = self.config
+        key = int(round(max(float(v_ref), cfg.v_floor) / cfg.speed_quantum))
+        hit = self._lqr_cache.get(key)
+        if hit is not None:
+            return hit
+        speed = max(key * cfg.speed_quantum, cfg.v_floor)
+        lqr = heading_frame_lqr(self.model, speed, cfg.dt, self._Qloc, self._Rloc, cfg.v_floor)
+        self._lqr_cache[key] = lqr
+        if len(self._lqr_cache) > 4 * cfg.cache_size:
+            self._lqr_cache.popitem(last=False)
+        return lqr
+
+    def tube(self, v_ref: float, theta_ref: float, W: DisturbanceLike | None) -> TubeSet:
+        """Gain and RPI tube for a reference speed/heading and a global-frame disturbance box.
+
+        See the module docstring ("Caching of Z") for the conservative quantization.
+        """
+        cfg = self.config
+        lqr = self.lqr(v_ref)
+        if W is None or not self.robust:
+            zero = np.zeros(2)
+            return TubeSet(lqr, self._zero_Z, self._zero_Z, np.zeros((_N_X, 0)), True, zero, zero)
+        lo, hi = _box_of(W)
+        wq = np.asarray(cfg.w_quantum)
+        ilo = np.floor(lo / wq).astype(np.int64)
+        ihi = np.ceil(hi / wq).astype(np.int64)
+        ith = int(round(float(theta_ref) / cfg.heading_quantum))
+        key = (round(lqr.speed / cfg.speed_quantum), ith, tuple(ilo), tuple(ihi))
+        hit = self._tube_cache.get(key)
+        if hit is not None:
+            self._tube_cache.move_to_end(key)
+            return hit
+        lo_q, hi_q = ilo * wq, ihi * wq
+        th_q = ith * cfg.heading_quantum
+        T = heading_frame(th_q)
+        center = T @ (0.5 * (lo_q + hi_q))
+        Gw = T @ np.diag(0.5 * (hi_q - lo_q))
+        Gw = Gw[:, np.abs(Gw).sum(axis=0) > 0.0]
+        rho = float(np.hypot(*np.maximum(np.abs(lo_q[:2]), np.abs(hi_q[:2]))))
+        infl = 2.0 * np.sin(0.25 * cfg.heading_quantum) * rho
+        if infl > 0.0:
+            Gw = np.hstack([Gw, infl * np.eye(_N_X)[:, :2]])
+        W_loc = Zonotope(center, Gw)
+        Z = mrpi_zonotope(lqr.A_K, W_loc, eps=cfg.mrpi_eps, max_order=cfg.mrpi_max_order)
+        block = Gw.shape[1]
+        if Z.n_generators % max(block, 1) != 0:
+            block += _N_X  # mrpi inflates rank-deficient W by the identity (4 extra columns)
+        G_init, exact = inner_zonotope(Z, cfg.init_generators, block)
+        KZ = Z.linear_map(lqr.K_loc)
+        eye = np.eye(_N_U)
+        ts = TubeSet(
+            lqr=lqr,
+            Z_local=Z,
+            W_local=W_loc,
+            G_init=G_init,
+            init_exact=exact,
+            KZ_lo=-KZ.support(-eye),
+            KZ_hi=KZ.support(eye),
+        )
+        self._tube_cache[key] = ts
+        if len(self._tube_cache) > cfg.cache_size:
+            self._tube_cache.popitem(last=False)
+        return ts
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        x: ArrayLike,
+        x_ref: ArrayLike,
+        u_ref: ArrayLike,
+        X_c: HPolytope,
+        W: DisturbanceLike | None = None,
+        u_target: ArrayLike | None = None,
+        terminal_set: HPolytope | None = None,
+        state_sets: Mapping[int, HPolytope] | None = None,
+    ) -> MPCSolution:
+        """Solve the MPC for the current (perceived) state; never raises on infeasibility.
+
+        Parameters
+        ----------
+        x : array_like, shape (4,)
+            Current state ``[p_x, p_y, v, theta]`` (m, m, m/s, rad).
+        x_ref : array_like, shape (N + 1, 4)
+            Reference states at ``t + k dt`` (headings unwrapped along the horizon).
+        u_ref : array_like, shape (N, 2)
+            Reference inputs (see :func:`inputs_from_states`).
+        X_c : HPolytope
+            Convex free region on ``(p_x, p_y)`` (IRIS); the car's footprint must stay inside.
+        W : DisturbanceBound, (lo, hi) tuple or Zonotope, optional
+            Global-frame one-step disturbance set (required by :class:`TubeMPC`, ignored by
+            :class:`NominalMPC`); a Zonotope is replaced by its bounding box.
+        u_target : array_like, shape (2,), optional
+            Policy-target mode: minimize ``target_weight ||u - u_target||²`` (normalized inputs)
+            of the *applied* input plus ``target_tracking_scale`` times the tracking cost.
+        terminal_set : HPolytope, optional
+            Extra constraint ``xbar_N in terminal_set`` (4-D, e.g. the backup's tube).
+        state_sets : mapping of int to HPolytope, optional
+            Extra constraints ``xbar_k in state_sets[k]`` (4-D), ``k in 0..N``.
+
+        Returns
+        -------
+        MPCSolution
+        """
+        cfg = self.config
+        N = cfg.horizon
+        t0 = time.perf_counter()
+        x0 = np.array(x, dtype=float).reshape(-1)
+        xr = np.array(x_ref, dtype=float)
+        ur = np.array(u_ref, dtype=float)
+        if x0.shape != (_N_X,) or xr.shape != (N + 1, _N_X) or ur.shape != (N, _N_U):
+            raise ValueError(
+                f"need x (4,), x_ref ({N + 1}, 4), u_ref ({N}, 2); got {x0.shape}, {xr.shape}, "
+                f"{ur.shape}"
+            )
+        if X_c.dim != 2:
+            raise ValueError(f"X_c must be a 2-D HPolytope, got dimension {X_c.dim}")
+        if self.robust and W is None:
+            raise ValueError("TubeMPC.solve needs a disturbance set W")
+        x0[3] = xr[0, 3] + _wrap(x0[3] - xr[0, 3])
+        try:
+            ts = self.tube(xr[0, 2], xr[0, 3], W)
+        except ValueError:
+            ts = self.tube(xr[0, 2], xr[0, 3], None)
+            return self._fallback(x0, xr, ts, {"z_s": time.perf_counter() - t0}, None)
+        t1 = time.perf_counter()
+        timings = {"z_s": t1 - t0}
+        cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets)
+        t2 = time.perf_counter()
+        timings["assembly_s"] = t2 - t1
+        opts = dict(cfg.solver_options)
+        res = solve_qp(self._ws, cfg.solver, opts)
+        timings["solve_s"] = res.solve_s
+        if not res.found or res.x is None:
+            return self._fallback(x0, xr, ts, timings, cons)
+        return self._extract(res.x, x0, xr, ur, ts, timings, cons)
+
+    # ------------------------------------------------------------------ internals
+    def _assemble(
+        self,
+        x0: FloatArray,
+        xr: FloatArray,
+        ur: FloatArray,
+        X_c: HPolytope,
+        ts: TubeSet,
+        u_target: ArrayLike | None,
+        terminal_set: HPolytope | None,
+        state_sets: Mapping[int, HPolytope] | None,
+    ) -> TightenedConstraints:
+        cfg = self.config
+        N = cfg.horizon
+        nu = N * _N_U
+        m = ts.G_init.shape[1] if self.robust else 0
+        nz = nu + m
+        # LTV model along the reference.
+        A, B = self.model.jacobians(xr[:-1], ur, cfg.dt)
+        c = self.model.step(xr[:-1], ur, cfg.dt) - xr[1:]
+        buf = self._buf
+        if buf.pred.shape != (N + 1, _N_X, _N_X + nu + 1):
+            buf.pred = np.zeros((N + 1, _N_X, _N_X + nu + 1))
+        pred = prediction_matrices(A, B, c, buf.pred)
+        Phi = pred[:, :, :_N_X]
+        if buf.S.shape != (N + 1, _N_X, nz):
+            buf.S = np.zeros((N + 1, _N_X, nz))
+            buf.QS = np.zeros((N + 1, _N_X, nz))
+        S = buf.S
+        S[:, :, :nu] = pred[:, :, _N_X : _N_X + nu]
+        T = heading_frame(xr[:, 3])  # (N+1, 4, 4)
+        Zc = ts.Z_local.center
+        if self.robust:
+            # x = xbar_0 + T_0^T (c_Z + G ξ)  =>  dx_0 = x - xr_0 - T_0^T c_Z - T_0^T G ξ
+            M = T[0].T @ ts.G_init
+            np.matmul(Phi, -M, out=S[:, :, nu:])
+            d0 = x0 - xr[0] - T[0].T @ Zc
+        else:
+            d0 = x0 - xr[0]
+        s = Phi @ d0 + pred[:, :, -1]  # (N+1, 4)
+        # Cost: stage weights T_k^T Q T_k, terminal T_N^T P T_N (heading frame).
+        Qs = np.empty((N + 1, _N_X, _N_X))
+        np.matmul(T[:N].transpose(0, 2, 1) @ self._Qloc, T[:N], out=Qs[:N])
+        Qs[N] = T[N].T @ ts.lqr.P_loc @ T[N]
+        scale = 1.0 if u_target is None else cfg.target_tracking_scale
+        if u_target is not None:
+            Qs *= scale
+        QS = buf.QS
+        np.matmul(Qs, S, out=QS)
+        ws = self._ws
+        steps = np.arange(0 if self.robust else 1, N + 1)
+        n_c = X_c.n_constraints
+        r = n_c + 4
+        extra: list[tuple[int, HPolytope]] = []
+        if state_sets:
+            extra.extend((int(k), P) for k, P in state_sets.items())
+        if terminal_set is not None:
+            extra.append((N, terminal_set))
+        for k, P in extra:
+            if not (0 <= k <= N) or P.dim != _N_X:
+                raise ValueError(f"state set for step {k} must be a 4-D HPolytope, k in 0..{N}")
+        n_extra = sum(P.n_constraints for _, P in extra)
+        ws.ensure(nz, len(steps) * r + n_extra)
+        Sf = S.reshape(-1, nz)
+        np.matmul(Sf.T, QS.reshape(-1, nz), out=ws.P)
+        np.matmul(QS.reshape(-1, nz).T, s.reshape(-1), out=ws.q)
+        idx = np.arange(nu)
+        ws.P[idx, idx] += scale * np.tile(np.diag(self._Rloc), N)
+        if m:
+            jdx = np.arange(nu, nz)
+            ws.P[jdx, jdx] += cfg.xi_regularization
+        if u_target is not None:
+            L = np.zeros((_N_U, nz))
+            L[:, :_N_U] = np.eye(_N_U)
+            l0 = ur[0] - np.asarray(u_target, dtype=float).reshape(_N_U)
+            if self.robust:
+                L[:, nu:] = ts.lqr.K_loc @ ts.G_init
+                l0 = l0 + ts.lqr.K_loc @ Zc
+            LW = L.T @ self._Wt
+            ws.P += LW @ L
+            ws.q += LW @ l0
+        # Tightened constraints, rows C dx_k <= d_k for all constrained steps at once.
+        cons = tighten_constraints(
+            X_c.A, X_c.b, ts.Z_local, xr[:, 3], cfg, ts.KZ_lo, ts.KZ_hi, steps
+        )
+        C = np.zeros((r, _N_X))
+        C[:n_c, :2] = X_c.A
+        C[n_c, 2], C[n_c + 1, 2], C[n_c + 2, 3], C[n_c + 3, 3] = 1.0, -1.0, 1.0, -1.0
+        d = np.empty((N + 1, r))
+        d[:, :n_c] = cons.b_tight - xr[:, :2] @ X_c.A.T
+        d[:, n_c] = cons.v_bounds[1] - xr[:, 2]
+        d[:, n_c + 1] = xr[:, 2] - cons.v_bounds[0]
+        d[:, n_c + 2] = cons.dtheta_bounds[1]
+        d[:, n_c + 3] = -cons.dtheta_bounds[0]
+        nrow = len(steps) * r
+        np.matmul(C, S[steps], out=ws.G[:nrow].reshape(len(steps), r, nz))
+        ws.h[:nrow] = (d[steps] - s[steps] @ C.T).reshape(-1)
+        row = nrow
+        for k, P in extra:
+            p = P.n_constraints
+            np.matmul(P.A, S[k], out=ws.G[row : row + p])
+            ws.h[row : row + p] = P.b - P.A @ (xr[k] + s[k])
+            row += p
+        ws.lb[:nu] = (cons.u_lo[None, :] - ur).reshape(-1)
+        ws.ub[:nu] = (cons.u_hi[None, :] - ur).reshape(-1)
+        ws.lb[nu:] = -1.0
+        ws.ub[nu:] = 1.0
+        self._S_view, self._s_view = S, s
+        return cons
+
+    def _extract(
+        self,
+        z: FloatArray,
+        x0: FloatArray,
+        xr: FloatArray,
+        ur: FloatArray,
+        ts: TubeSet,
+        timings: dict[str, float],
+        cons: TightenedConstraints,
+    ) -> MPCSolution:
+        cfg = self.config
+        N = cfg.horizon
+        nu = N * _N_U
+        dX = self._S_view @ z + self._s_view
+        xbar = xr + dX
+        ubar = ur + z[:nu].reshape(N, _N_U)
+        K = ts.lqr.global_gain(xr[0, 3])
+        u_raw = ubar[0] + K @ (x0 - xbar[0])
+        excess = max(
+            float(np.max(cfg.u_lo - u_raw, initial=0.0)),
+            float(np.max(u_raw - cfg.u_hi, initial=0.0)),
+        )
+        u = np.clip(u_raw, cfg.u_lo, cfg.u_hi)
+        ws = self._ws
+        cost = float(0.5 * z @ ws.P @ z + ws.q @ z)
+        self._plan = _Plan(ubar=ubar.copy(), xbar=xbar.copy())
+        return MPCSolution(
+            u=u,
+            ubar=ubar,
+            xbar=xbar,
+            status="ok",
+            timings=timings,
+            Z=ts.Z_local.linear_map(heading_frame(xr[0, 3]).T),
+            Z_local=ts.Z_local,
+            K=K,
+            W=ts.W_local if self.robust else None,
+            constraints=cons,
+            u_in_bounds=excess <= 1e-6,
+            cost=cost,
+            solver=cfg.solver,
+        )
+
+    def _fallback(
+        self,
+        x0: FloatArray,
+        xr: FloatArray,
+        ts: TubeSet,
+        timings: dict[str, float],
+        cons: TightenedConstraints | None,
+    ) -> MPCSolution:
+        cfg = self.config
+        N = cfg.horizon
+        K = ts.lqr.global_gain(xr[0, 3])
+        timings.setdefault("assembly_s", 0.0)
+        timings.setdefault("solve_s", 0.0)
+        plan = self._plan
+        status: Status
+        if plan is not None and plan.used + 1 < N:
+            plan.used += 1
+            j = plan.used
+            ubar = np.vstack([plan.ubar[j:], np.repeat(plan.ubar[-1:], j, axis=0)])
+            xbar = np.vstack([plan.xbar[j:], np.repeat(plan.xbar[-1:], j, axis=0)])
+            u_raw = ubar[0] + K @ (x0 - xbar[0])
+            status = "fallback"
+        else:
+            self._plan = None
+            dx = x0 - xr[0]
+            e_lat = -np.sin(xr[0, 3]) * dx[0] + np.cos(xr[0, 3]) * dx[1]
+            delta = cfg.fallback_heading_gain * float(_wrap(xr[0, 3] - x0[3])) - np.arctan2(
+                cfg.fallback_lateral_gain * e_lat, max(float(x0[2]), 1.0)
+            )
+            u_raw = np.array([cfg.a_min, delta])
+            ubar = np.repeat(u_raw[None, :], N, axis=0)
+            xbar = xr.copy()
+            status = "infeasible"
+        u_raw = np.where(np.isfinite(u_raw), u_raw, np.array([cfg.a_min, 0.0]))
+        excess = max(
+            float(np.max(cfg.u_lo - u_raw, initial=0.0)),
+            float(np.max(u_raw - cfg.u_hi, initial=0.0)),
+        )
+        u = np.clip(u_raw, cfg.u_lo, cfg.u_hi)
+        return MPCSolution(
+            u=u,
+            ubar=ubar,
+            xbar=xbar,
+            status=status,
+            timings=timings,
+            Z=ts.Z_local.linear_map(heading_frame(xr[0, 3]).T),
+            Z_local=ts.Z_local,
+            K=K,
+            W=ts.W_local if self.robust else None,
+            constraints=cons,
+            u_in_bounds=excess <= 1e-6,
+            cost=float("nan"),
+            solver=cfg.solver,
+        )
+
+
+class NominalMPC(_LTVMPC):
+    """Nominal LTV MPC: the tube MPC's QP with ``Z = {0}`` and ``xbar_0 = x`` (``robust=False``).
+
+    Parameters
+    ----------
+    config : MPCConfig, optional
+    """
+
+    robust = False
+
+
+class TubeMPC(_LTVMPC):
+    """Robust tube MPC (Mayne, Seron & Raković 2005) with a heading-frame LQR tube.
+
+    ``solve(x, x_ref, u_ref, X_c, W, u_target=None, terminal_set=None, state_sets=None)``; see
+    :meth:`_LTVMPC.solve` and the module docstring.
+
+    Parameters
+    ----------
+    config : MPCConfig, optional
+    """
+
+    robust = True

@@ -1,0 +1,830 @@
+"""Sampling-based Frenet-frame trajectory planner (Werling et al. 2010), fully vectorized.
+
+Candidates are the product of terminal times ``T`` (3–4 s), lateral targets ``d_T`` (lane centres
+of the road and offsets sampled across it, plus the current offset) and longitudinal target speeds
+``v_T`` (from 0, i.e. stopping, to above the reference speed):
+
+* lateral movement: a quintic ``d(t)`` from the current ``(d, d_dot, d_ddot)`` to ``(d_T, 0, 0)``;
+* longitudinal velocity keeping: a quartic ``s(t)`` from ``(s, s_dot, s_ddot)`` to ``s_dot = v_T``,
+  ``s_ddot = 0``, with a free end position;
+* after ``T`` the terminal state is held (``d = d_T``, ``s_dot = v_T``) up to the horizon
+  ``max(T)``, so all candidates share the time grid ``t_k = k dt``, ``k = 0..N``.
+
+The polynomials are evaluated with precomputed power bases (one matrix product per terminal time),
+lateral and longitudinal profiles are combined by broadcasting, and the Cartesian states follow
+from :mod:`safe_tube_env.planning.frenet` in closed form. There is no per-candidate Python loop;
+the collision check is one compiled (numba) pass with a bounding-circle prefilter and exact SAT on
+the close pairs.
+
+Cost (Werling et al. 2010, with the paper's obstacle term):
+
+.. math::
+
+    C = k_{lat} C_{lat} + k_{lon} C_{lon} + k_{obs} s_{obs}, \\quad
+    C_{lat} = k_j J_d + k_t T + k_d (d_T - d_{ref})^2 + k_{lane} \\min_i (d_T - d_i)^2, \\quad
+    C_{lon} = k_j J_s + k_t T + k_v (v_{ref} - \\dot s_T)^2,
+
+with ``J = int_0^T (third derivative)^2 dt`` in closed form, ``d_i`` the lane centres (the
+``k_lane`` term is our addition to Werling's cost: it makes a lane change end at a lane centre
+rather than at the smallest offset that clears the obstacle; ``k_lane = 0`` gives Werling's), and
+``s_obs = sum_k 1 / max(dist_k, dist_floor)``, ``dist_k`` the distance from the ego centre at
+``t_k`` to the nearest occupancy-polygon centroid of step ``k`` (centre distance: cheap, and the
+exact overlap test handles safety).
+
+Rejection (first failing check, in this order, see :data:`REJECTION_REASONS`): speed
+(``s_dot < 0`` i.e. reversing, or ``v > v_max``), acceleration outside ``[a_min, a_max]``,
+curvature ``|kappa| > kappa_max`` (checked where ``v >= curvature_min_speed``; the curvature of a
+standing car is undefined), off road (a footprint corner leaves ``[d_min, d_max]``; the footprint's
+lateral extent is taken in the Frenet frame as ``d ± (L/2 |sin dtheta| + W/2 cos dtheta)``, exact on
+straights, within ``L² kappa_r / 8`` on arcs), collision (the footprint at ``t_k``, ``k >= 1``,
+overlaps an occupancy polygon of step ``k`` or ``k + 1``, i.e. of a step interval containing
+``t_k``). States at ``t_0`` (the current state) are not checked.
+
+If every candidate is rejected, :meth:`FrenetPlanner.plan` returns the **emergency braking-in-lane
+trajectory** of :func:`emergency_stop_plan` with ``feasible=False`` and ``emergency=True`` (and all
+candidates with their reasons).
+
+Pure numpy + numba; imports no gymnasium.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from safe_tube_env.planning.frenet import FrenetState, _frenet_to_cartesian_arrays
+from safe_tube_env.planning.polynomials import (
+    jerk_cost,
+    power_basis,
+    quartic_coefficients,
+    quintic_coefficients,
+)
+from safe_tube_env.planning.reference_line import Road
+from safe_tube_env.prediction import Occupancy
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int8]
+
+__all__ = [
+    "REJECTION_REASONS",
+    "Candidates",
+    "FrenetPlanner",
+    "Plan",
+    "PlannerConfig",
+    "emergency_stop_plan",
+]
+
+#: Names of the rejection codes in :attr:`Candidates.reason` (index = code).
+REJECTION_REASONS: tuple[str, ...] = (
+    "ok",
+    "speed",
+    "acceleration",
+    "curvature",
+    "off_road",
+    "collision",
+)
+OK, SPEED, ACCELERATION, CURVATURE, OFF_ROAD, COLLISION = range(6)
+_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Sampling, limits and cost weights of the Frenet planner.
+
+    Parameters
+    ----------
+    dt : float
+        Output time step, s (the occupancy must use the same step).
+    terminal_times : tuple of float
+        Sampled maneuver durations ``T``, s; the horizon is ``max(terminal_times)`` (a multiple of
+        ``dt``).
+    n_lateral : int
+        Offsets sampled uniformly across the drivable band (kept ``W/2 + road_margin`` inside
+        its edges), in addition to the lane centres and the current offset.
+    n_speeds : int
+        Target speeds sampled uniformly in ``[0, min(v_max, max(v_ref, v0) + speed_margin)]``, in
+        addition to ``v_ref`` and the current speed.
+    speed_margin : float
+        How far above the reference (or current) speed the samples reach, m/s.
+    v_max, a_min, a_max, kappa_max : float
+        Kinematic limits: speed (m/s), tangential acceleration (m/s²), curvature (1/m).
+    curvature_min_speed : float
+        The curvature limit is checked only where ``v`` is at least this, m/s.
+    k_j, k_t, k_d, k_v, k_lat, k_lon, k_obs : float
+        Cost weights (Werling et al. 2010; ``k_obs`` the paper's obstacle weight).
+    k_lane : float
+        Weight of the squared distance of ``d_T`` to the nearest lane centre.
+    collision_margin : float
+        Extra clearance in the overlap test, m.
+    road_margin : float
+        The footprint must stay this far inside the road edges, m.
+    dist_floor : float
+        Lower clip of the centre distance in the obstacle cost, m.
+    """
+
+    dt: float = 0.1
+    terminal_times: tuple[float, ...] = (3.0, 3.5, 4.0)
+    n_lateral: int = 7
+    n_speeds: int = 9
+    speed_margin: float = 5.0
+    v_max: float = 35.0
+    a_min: float = -8.0
+    a_max: float = 4.0
+    kappa_max: float = 0.2
+    curvature_min_speed: float = 1.0
+    k_j: float = 0.1
+    k_t: float = 0.1
+    k_d: float = 0.1
+    k_lane: float = 1.0
+    k_v: float = 1.0
+    k_lat: float = 1.0
+    k_lon: float = 1.0
+    k_obs: float = 1.0
+    collision_margin: float = 0.0
+    road_margin: float = 0.0
+    dist_floor: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.dt) or self.dt <= 0.0:
+            raise ValueError(f"dt must be a positive number of seconds, got {self.dt!r}")
+        times = tuple(float(t) for t in self.terminal_times)
+        if not times or not all(np.isfinite(t) and t > 0.0 for t in times):
+            raise ValueError(f"terminal_times must be positive durations, got {self.terminal_times!r}")
+        horizon = max(times)
+        if abs(horizon / self.dt - round(horizon / self.dt)) > 1e-6:
+            raise ValueError(
+                f"max(terminal_times) = {horizon} s must be a multiple of dt = {self.dt} s"
+            )
+        object.__setattr__(self, "terminal_times", tuple(sorted(set(times))))
+        for name in ("n_lateral", "n_speeds"):
+            val = getattr(self, name)
+            if int(val) != val or val < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {val!r}")
+        if self.v_max <= 0.0 or not np.isfinite(self.v_max):
+            raise ValueError(f"v_max must be positive and finite, got {self.v_max!r}")
+        if not self.a_min < 0.0 < self.a_max:
+            raise ValueError(f"need a_min < 0 < a_max, got a_min={self.a_min}, a_max={self.a_max}")
+        if self.kappa_max <= 0.0:
+            raise ValueError(f"kappa_max must be positive, got {self.kappa_max!r}")
+        for name in (
+            "speed_margin",
+            "curvature_min_speed",
+            "k_j",
+            "k_t",
+            "k_d",
+            "k_lane",
+            "k_v",
+            "k_lat",
+            "k_lon",
+            "k_obs",
+            "collision_margin",
+            "road_margin",
+        ):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val < 0.0:
+                raise ValueError(f"{name} must be finite and >= 0, got {val!r}")
+        if not np.isfinite(self.dist_floor) or self.dist_floor <= 0.0:
+            raise ValueError(f"dist_floor must be positive, got {self.dist_floor!r}")
+
+    @property
+    def horizon(self) -> float:
+        """Planning horizon ``max(terminal_times)``, s."""
+        return max(self.terminal_times)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``N`` of the time grid ``t_0..t_N``."""
+        return int(round(self.horizon / self.dt))
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Every sampled candidate of one planning cycle, for plots and diagnostics.
+
+    Parameters
+    ----------
+    terminal_time, d_target, v_target : ndarray, shape (n,)
+        Sampling parameters ``T`` (s), ``d_T`` (m), ``v_T`` (m/s).
+    cost : ndarray, shape (n,)
+        Total cost (``inf`` for rejected candidates).
+    reason : ndarray of int8, shape (n,)
+        Rejection code, index into :attr:`reason_names` (0 = ``"ok"``).
+    x, y : ndarray, shape (n, N + 1)
+        Candidate paths, m.
+    reason_names : tuple of str
+        :data:`REJECTION_REASONS`.
+    """
+
+    terminal_time: FloatArray
+    d_target: FloatArray
+    v_target: FloatArray
+    cost: FloatArray
+    reason: IntArray
+    x: FloatArray
+    y: FloatArray
+    reason_names: tuple[str, ...] = REJECTION_REASONS
+
+    @property
+    def n(self) -> int:
+        """Number of candidates."""
+        return int(self.cost.shape[0])
+
+    def counts(self) -> dict[str, int]:
+        """Number of candidates per rejection reason (``"ok"`` = feasible)."""
+        return {
+            name: int(np.count_nonzero(self.reason == code))
+            for code, name in enumerate(self.reason_names)
+        }
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned trajectory on the grid ``t_k = k dt``, ``k = 0..N``.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N + 1,)
+        Times, s (relative to the planning instant).
+    x, y : ndarray, shape (N + 1,)
+        Footprint-centre position, m.
+    v : ndarray, shape (N + 1,)
+        Speed, m/s.
+    theta : ndarray, shape (N + 1,)
+        Heading, rad.
+    kappa : ndarray, shape (N + 1,)
+        Curvature, 1/m.
+    a : ndarray, shape (N + 1,)
+        Tangential acceleration, m/s².
+    s, s_dot, s_ddot, d, d_dot, d_ddot : ndarray, shape (N + 1,)
+        The Frenet state along the trajectory.
+    feasible : bool
+        Whether the trajectory passed every check (speed, acceleration, curvature, road,
+        collision). ``False`` flags an emergency plan that is the best available, not a verified
+        one.
+    emergency : bool
+        Whether this is the braking-in-lane backup of :func:`emergency_stop_plan`.
+    cost : float
+        Cost of the chosen candidate (``inf`` for an emergency plan).
+    reason : int
+        Rejection code of this trajectory itself (0 when feasible).
+    candidates : Candidates or None
+        Every candidate of the cycle (``None`` for a stand-alone emergency plan).
+    best_index : int
+        Index of the chosen candidate in :attr:`candidates`, ``-1`` if none.
+    """
+
+    t: FloatArray
+    x: FloatArray
+    y: FloatArray
+    v: FloatArray
+    theta: FloatArray
+    kappa: FloatArray
+    a: FloatArray
+    s: FloatArray
+    s_dot: FloatArray
+    s_ddot: FloatArray
+    d: FloatArray
+    d_dot: FloatArray
+    d_ddot: FloatArray
+    feasible: bool
+    emergency: bool = False
+    cost: float = float("inf")
+    reason: int = OK
+    candidates: Candidates | None = field(default=None, repr=False)
+    best_index: int = -1
+
+    def states(self) -> FloatArray:
+        """Car states ``[p_x, p_y, v, theta]`` along the plan, shape (N + 1, 4)."""
+        return np.stack((self.x, self.y, self.v, self.theta), axis=-1)
+
+    def frenet_state(self, k: int = 0) -> FrenetState:
+        """Frenet state at grid index ``k`` (e.g. to re-plan from the previous plan)."""
+        return FrenetState(
+            s=float(self.s[k]),
+            s_dot=float(self.s_dot[k]),
+            s_ddot=float(self.s_ddot[k]),
+            d=float(self.d[k]),
+            d_dot=float(self.d_dot[k]),
+            d_ddot=float(self.d_ddot[k]),
+        )
+
+
+# ------------------------------------------------------------------------------- helper functions
+def _unique_sorted(values: FloatArray, tol: float) -> FloatArray:
+    v = np.sort(np.asarray(values, dtype=float))
+    if v.size == 0:
+        return v
+    keep = np.concatenate(([True], np.diff(v) > tol))
+    return v[keep]
+
+
+def _occupancy_arrays(
+    occupancy: Occupancy | None, dt: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Polygons, unit edge normals, centroids and radii of an occupancy (empty if None)."""
+    if occupancy is None or occupancy.n_obstacles == 0 or occupancy.n_steps == 0:
+        return np.zeros((0, 0, 4, 2)), np.zeros((0, 0, 4, 2)), np.zeros((0, 0, 2)), np.zeros((0, 0))
+    if abs(occupancy.dt - dt) > 1e-9:
+        raise ValueError(
+            f"occupancy step {occupancy.dt} s differs from the planner step {dt} s; "
+            "predict with the planner's dt"
+        )
+    poly = np.ascontiguousarray(occupancy.polygons)
+    edges = np.roll(poly, -1, axis=-2) - poly
+    normals = np.stack((-edges[..., 1], edges[..., 0]), axis=-1)
+    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals = np.ascontiguousarray(normals / np.where(norm > 0.0, norm, 1.0))
+    centres = np.ascontiguousarray(poly.mean(axis=-2))
+    radii = np.ascontiguousarray(np.linalg.norm(poly - centres[..., None, :], axis=-1).max(axis=-1))
+    return poly, normals, centres, radii
+
+
+def _check_arrays(
+    cfg: PlannerConfig,
+    road: Road,
+    half_length: float,
+    half_width: float,
+    s_dot: FloatArray,
+    d: FloatArray,
+    v: FloatArray,
+    a: FloatArray,
+    kappa: FloatArray,
+    dtheta: FloatArray,
+    check_acceleration: bool = True,
+) -> IntArray:
+    """Kinematic and road rejection codes of trajectories (..., N + 1), ignoring ``t_0``."""
+    sl = (..., slice(1, None))
+    bad_speed = np.any((s_dot[sl] < -_TOL) | (v[sl] > cfg.v_max + _TOL), axis=-1)
+    bad_acc = np.any((a[sl] < cfg.a_min - _TOL) | (a[sl] > cfg.a_max + _TOL), axis=-1)
+    bad_acc &= check_acceleration
+    bad_kappa = np.any(
+        (np.abs(kappa[sl]) > cfg.kappa_max + _TOL) & (v[sl] >= cfg.curvature_min_speed), axis=-1
+    )
+    ext = half_length * np.abs(np.sin(dtheta[sl])) + half_width * np.abs(np.cos(dtheta[sl]))
+    lo = road.d_min + cfg.road_margin
+    hi = road.d_max - cfg.road_margin
+    off = np.any((d[sl] - ext < lo - _TOL) | (d[sl] + ext > hi + _TOL), axis=-1)
+    reason = np.full(bad_speed.shape, OK, dtype=np.int8)
+    for code, bad in ((OFF_ROAD, off), (CURVATURE, bad_kappa), (ACCELERATION, bad_acc)):
+        reason[bad] = code
+    reason[bad_speed] = SPEED
+    return reason
+
+
+# ------------------------------------------------------------------- compiled collision kernel
+@numba.njit(cache=True, nogil=True)
+def _rect_separated(
+    cx: float,
+    cy: float,
+    c: float,
+    s: float,
+    hl: float,
+    hw: float,
+    poly: FloatArray,
+    normals: FloatArray,
+    margin: float,
+) -> bool:
+    """SAT: is the oriented rectangle separated (by more than ``margin``) from the quad?"""
+    # rectangle corners
+    rx = np.empty(4)
+    ry = np.empty(4)
+    sl = (1.0, 1.0, -1.0, -1.0)
+    sw = (-1.0, 1.0, 1.0, -1.0)
+    for i in range(4):
+        dx = sl[i] * hl
+        dy = sw[i] * hw
+        rx[i] = cx + dx * c - dy * s
+        ry[i] = cy + dx * s + dy * c
+    # axes of the rectangle: (c, s) and (-s, c); of the quad: its unit edge normals
+    for ax in range(6):
+        if ax == 0:
+            nx, ny = c, s
+        elif ax == 1:
+            nx, ny = -s, c
+        else:
+            nx = normals[ax - 2, 0]
+            ny = normals[ax - 2, 1]
+        pmin = np.inf
+        pmax = -np.inf
+        qmin = np.inf
+        qmax = -np.inf
+        for i in range(4):
+            p = rx[i] * nx + ry[i] * ny
+            pmin = min(pmin, p)
+            pmax = max(pmax, p)
+            q = poly[i, 0] * nx + poly[i, 1] * ny
+            qmin = min(qmin, q)
+            qmax = max(qmax, q)
+        if pmax + margin < qmin or qmax + margin < pmin:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def collision_and_clearance(
+    x: FloatArray,
+    y: FloatArray,
+    theta: FloatArray,
+    active: BoolArray,
+    half_length: float,
+    half_width: float,
+    polygons: FloatArray,
+    normals: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    margin: float,
+    dist_floor: float,
+) -> tuple[BoolArray, FloatArray]:
+    """Collision flags and the inverse-distance obstacle cost of candidate trajectories.
+
+    The ego footprint at planner time ``t_k`` (``k >= 1``) is tested against the occupancy
+    polygons of steps ``k`` and ``k + 1`` (the two step intervals that contain ``t_k``): a
+    bounding-circle prefilter, then exact SAT on the close pairs.
+
+    Parameters
+    ----------
+    x, y, theta : ndarray, shape (n, N + 1)
+        Candidate poses at ``t_0..t_N``.
+    active : ndarray of bool, shape (n,)
+        Candidates to check (others get ``False`` and cost 0).
+    half_length, half_width : float
+        Half ego size, m.
+    polygons : ndarray, shape (K, m, 4, 2)
+        Occupancy polygons per step.
+    normals : ndarray, shape (K, m, 4, 2)
+        Their unit edge normals.
+    centres : ndarray, shape (K, m, 2)
+        Vertex centroids.
+    radii : ndarray, shape (K, m)
+        Largest centroid-vertex distances.
+    margin : float
+        Extra clearance, m.
+    dist_floor : float
+        Lower clip of the centre distance in the inverse-distance cost, m.
+
+    Returns
+    -------
+    collide : ndarray of bool, shape (n,)
+    s_obs : ndarray, shape (n,)
+        ``sum_k 1 / max(dist_k, dist_floor)`` with ``dist_k`` the distance from the ego centre to
+        the nearest occupancy-polygon centroid of step ``k`` (0 without obstacles).
+    """
+    n, n_t = x.shape
+    n_steps = polygons.shape[0]
+    m = polygons.shape[1]
+    r_ego = np.sqrt(half_length * half_length + half_width * half_width)
+    collide = np.zeros(n, dtype=np.bool_)
+    s_obs = np.zeros(n)
+    for i in range(n):
+        if not active[i]:
+            continue
+        total = 0.0
+        hit = False
+        for k in range(1, n_t):
+            cx = x[i, k]
+            cy = y[i, k]
+            c = np.cos(theta[i, k])
+            s = np.sin(theta[i, k])
+            if k <= n_steps and m > 0:
+                best = np.inf
+                for o in range(m):
+                    dx = cx - centres[k - 1, o, 0]
+                    dy = cy - centres[k - 1, o, 1]
+                    best = min(best, dx * dx + dy * dy)
+                total += 1.0 / max(np.sqrt(best), dist_floor)
+            for j in (k - 1, k):  # 0-based indices of steps k and k + 1
+                if j >= n_steps:
+                    continue
+                for o in range(m):
+                    dx = cx - centres[j, o, 0]
+                    dy = cy - centres[j, o, 1]
+                    reach = r_ego + radii[j, o] + margin
+                    if dx * dx + dy * dy > reach * reach:
+                        continue
+                    if not _rect_separated(
+                        cx, cy, c, s, half_length, half_width, polygons[j, o], normals[j, o], margin
+                    ):
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        collide[i] = hit
+        s_obs[i] = total
+    return collide, s_obs
+
+
+# ---------------------------------------------------------------------------------------- planner
+class FrenetPlanner:
+    """Werling et al. (2010) sampling planner in the Frenet frame of the road's reference line.
+
+    Parameters
+    ----------
+    config : PlannerConfig, optional
+        Sampling, limits and weights.
+    """
+
+    def __init__(self, config: PlannerConfig | None = None) -> None:
+        self.config = PlannerConfig() if config is None else config
+        cfg = self.config
+        n = cfg.n_steps
+        self._t = cfg.dt * np.arange(n + 1)
+        T = np.asarray(cfg.terminal_times)
+        self._T = T
+        tau = np.minimum(self._t[None, :], T[:, None])  # (n_T, N+1): hold after T
+        self._tau = tau
+        self._rest = self._t[None, :] - tau
+        # power bases (n_T, N+1, 6) for the quintic and (n_T, N+1, 5) for the quartic
+        self._lat_basis = [power_basis(tau, 5, r) for r in range(3)]
+        self._lon_basis = [power_basis(tau, 4, r) for r in range(3)]
+
+    # ------------------------------------------------------------------ sampling
+    def sample_targets(
+        self, ego: FrenetState, road: Road, ego_width: float, reference_speed: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Lateral targets ``d_T`` (m) and target speeds ``v_T`` (m/s) of one cycle.
+
+        Returns
+        -------
+        d_targets : ndarray, shape (n_D,)
+            Lane centres, ``n_lateral`` offsets across the band and the current offset (unique).
+        v_targets : ndarray, shape (n_V,)
+            ``n_speeds`` speeds in ``[0, v_hi]``, the reference speed and the current speed.
+        """
+        cfg = self.config
+        lo = road.d_min + 0.5 * ego_width + cfg.road_margin
+        hi = road.d_max - 0.5 * ego_width - cfg.road_margin
+        d_samples = [np.asarray(road.lane_offsets, dtype=float), np.array([float(ego.d)])]
+        if cfg.n_lateral > 0 and hi >= lo:
+            d_samples.append(np.linspace(lo, hi, cfg.n_lateral))
+        d_targets = _unique_sorted(np.concatenate(d_samples), 0.05)
+        v0 = float(ego.s_dot)
+        v_hi = min(cfg.v_max, max(reference_speed, v0) + cfg.speed_margin)
+        v_samples = [np.array([min(reference_speed, cfg.v_max), np.clip(v0, 0.0, cfg.v_max)])]
+        if cfg.n_speeds > 0:
+            v_samples.append(np.linspace(0.0, v_hi, cfg.n_speeds))
+        v_targets = _unique_sorted(np.concatenate(v_samples), 0.05)
+        return d_targets, v_targets
+
+    # ---------------------------------------------------------------------- plan
+    def plan(
+        self,
+        ego_frenet_state: FrenetState,
+        occupancy: Occupancy | None,
+        road: Road,
+        ego_length: float = 5.0,
+        ego_width: float = 2.0,
+        reference_speed: float | None = None,
+        target_offset: float = 0.0,
+    ) -> Plan:
+        """Plan one cycle: sample, evaluate, check and rank every candidate.
+
+        Parameters
+        ----------
+        ego_frenet_state : FrenetState
+            Current ego state in the Frenet frame of ``road.reference`` (scalars).
+        occupancy : Occupancy or None
+            Predicted obstacles, same ``dt`` as the planner (``None``: no obstacles).
+        road : Road
+            Reference line and drivable band.
+        ego_length, ego_width : float, optional
+            Ego footprint, m.
+        reference_speed : float, optional
+            Desired speed ``v_ref``, m/s; default ``road.speed_limit``.
+        target_offset : float, optional
+            Preferred lateral offset ``d_ref`` in the cost, m (0: the reference lane).
+
+        Returns
+        -------
+        Plan
+            The cheapest feasible candidate, or (``feasible=False``, ``emergency=True``) the
+            braking-in-lane trajectory when every candidate is rejected.
+        """
+        cfg = self.config
+        ego = ego_frenet_state
+        v_ref = float(road.speed_limit if reference_speed is None else reference_speed)
+        if not np.isfinite(v_ref) or v_ref < 0.0:
+            raise ValueError(f"reference_speed must be finite and >= 0, got {v_ref!r}")
+        d_t, v_t = self.sample_targets(ego, road, ego_width, v_ref)
+        T = self._T
+        n_T, n_D, n_V = T.size, d_t.size, v_t.size
+
+        # lateral quintics (n_T, n_D, 6) and longitudinal quartics (n_T, n_V, 5)
+        lat_c = quintic_coefficients(
+            ego.d, ego.d_dot, ego.d_ddot, d_t[None, :], 0.0, 0.0, T[:, None]
+        )
+        lon_c = quartic_coefficients(ego.s, ego.s_dot, ego.s_ddot, v_t[None, :], 0.0, T[:, None])
+        d, d_dot, d_ddot = (np.einsum("tkc,tdc->tdk", b, lat_c) for b in self._lat_basis)
+        s, s_dot, s_ddot = (np.einsum("tkc,tvc->tvk", b, lon_c) for b in self._lon_basis)
+        s = s + v_t[None, :, None] * self._rest[:, None, :]  # constant speed after T
+        rx, ry, rth, rk = road.reference.evaluate(s)  # (n_T, n_V, N+1)
+
+        # combine by broadcasting to (n_T, n_D, n_V, N+1)
+        lat = (slice(None), slice(None), None, slice(None))
+        lon = (slice(None), None, slice(None), slice(None))
+        cart = _frenet_to_cartesian_arrays(
+            rx[lon], ry[lon], rth[lon], rk[lon], s_dot[lon], s_ddot[lon], d[lat], d_dot[lat],
+            d_ddot[lat],
+        )
+        shape = (n_T, n_D, n_V, self._t.size)
+        n_c = n_T * n_D * n_V
+
+        def flat(z: FloatArray) -> FloatArray:
+            return np.ascontiguousarray(np.broadcast_to(z, shape).reshape(n_c, -1))
+
+        x, y, theta = flat(cart.x), flat(cart.y), flat(cart.theta)
+        dtheta = theta - flat(rth[lon])
+        reason = _check_arrays(
+            cfg,
+            road,
+            0.5 * ego_length,
+            0.5 * ego_width,
+            flat(s_dot[lon]),
+            flat(d[lat]),
+            flat(cart.v),
+            flat(cart.a),
+            flat(cart.kappa),
+            dtheta,
+        )
+        poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
+        collide, s_obs = collision_and_clearance(
+            x, y, theta, reason == OK, 0.5 * ego_length, 0.5 * ego_width, poly, normals, centres,
+            radii, cfg.collision_margin, cfg.dist_floor,
+        )
+        reason[collide] = COLLISION
+
+        # Werling costs (closed-form jerk integrals)
+        lanes = np.asarray(road.lane_offsets, dtype=float)
+        lane_dist2 = np.min((d_t[:, None] - lanes[None, :]) ** 2, axis=1)
+        c_lat = (
+            cfg.k_j * jerk_cost(lat_c, T[:, None])
+            + cfg.k_t * T[:, None]
+            + cfg.k_d * (d_t[None, :] - target_offset) ** 2
+            + cfg.k_lane * lane_dist2[None, :]
+        )
+        c_lon = (
+            cfg.k_j * jerk_cost(lon_c, T[:, None])
+            + cfg.k_t * T[:, None]
+            + cfg.k_v * (v_ref - v_t[None, :]) ** 2
+        )
+        total = (cfg.k_lat * c_lat[:, :, None] + cfg.k_lon * c_lon[:, None, :]).reshape(-1)
+        total = total + cfg.k_obs * s_obs
+        cost = np.where(reason == OK, total, np.inf)
+        grid_T, grid_d, grid_v = (
+            np.broadcast_to(z, (n_T, n_D, n_V)).reshape(-1).copy()
+            for z in (T[:, None, None], d_t[None, :, None], v_t[None, None, :])
+        )
+        cands = Candidates(
+            terminal_time=grid_T,
+            d_target=grid_d,
+            v_target=grid_v,
+            cost=cost,
+            reason=reason,
+            x=x,
+            y=y,
+        )
+        if not np.any(reason == OK):
+            backup = emergency_stop_plan(
+                ego, road, cfg, occupancy=occupancy, ego_length=ego_length, ego_width=ego_width
+            )
+            return replace(backup, candidates=cands, feasible=False)
+        best = int(np.argmin(cost))
+        it, idd, iv = np.unravel_index(best, (n_T, n_D, n_V))
+
+        def lonb(z: FloatArray) -> FloatArray:
+            return np.asarray(z[it, iv], dtype=float).copy()
+
+        def latb(z: FloatArray) -> FloatArray:
+            return np.asarray(z[it, idd], dtype=float).copy()
+
+        return Plan(
+            t=self._t.copy(),
+            x=x[best].copy(),
+            y=y[best].copy(),
+            v=flat(cart.v)[best].copy(),
+            theta=theta[best].copy(),
+            kappa=flat(cart.kappa)[best].copy(),
+            a=flat(cart.a)[best].copy(),
+            s=lonb(s),
+            s_dot=lonb(s_dot),
+            s_ddot=lonb(s_ddot),
+            d=latb(d),
+            d_dot=latb(d_dot),
+            d_ddot=latb(d_ddot),
+            feasible=True,
+            emergency=False,
+            cost=float(cost[best]),
+            reason=OK,
+            candidates=cands,
+            best_index=best,
+        )
+
+
+def emergency_stop_plan(
+    ego_frenet_state: FrenetState,
+    road: Road,
+    config: PlannerConfig | None = None,
+    occupancy: Occupancy | None = None,
+    ego_length: float = 5.0,
+    ego_width: float = 2.0,
+) -> Plan:
+    """Maximum braking along the current lane: the safety shield's backup trajectory.
+
+    Longitudinal: constant deceleration ``a_min`` (``s_ddot = a_min`` until ``s_dot = 0``, then
+    standstill; the braking jerk is not limited). Lateral: a quintic in the travelled arc length
+    ``sigma = s - s_0`` from the current ``(d, dd/ds, d²d/ds²)`` to the nearest lane centre with
+    zero slope, completed at the stopping distance, so the lateral motion ends exactly when the
+    car stops and the curvature stays bounded. When the stopping distance is shorter than
+    10 m, or the car is almost standing (``s_dot < 1 m/s``), the current offset is held instead.
+
+    Parameters
+    ----------
+    ego_frenet_state : FrenetState
+        Current ego state.
+    road : Road
+        Reference line and lanes.
+    config : PlannerConfig, optional
+        Time grid and ``a_min``.
+    occupancy : Occupancy, optional
+        When given, the trajectory is also checked for collisions against it. ``feasible`` and
+        ``reason`` report the checks of speed, curvature, road and (with an occupancy) collision;
+        the acceleration limit is not checked, since the plan brakes at ``a_min`` by construction
+        (the lateral motion adds a little to the tangential deceleration).
+    ego_length, ego_width : float, optional
+        Ego footprint, m.
+
+    Returns
+    -------
+    Plan
+        ``emergency=True``, ``cost=inf``, ``candidates=None``.
+    """
+    cfg = PlannerConfig() if config is None else config
+    ego = ego_frenet_state
+    t = cfg.dt * np.arange(cfg.n_steps + 1)
+    v0 = max(float(ego.s_dot), 0.0)
+    brake = cfg.a_min
+    t_stop = v0 / -brake
+    tc = np.minimum(t, t_stop)
+    sigma = v0 * tc + 0.5 * brake * tc**2
+    s = float(ego.s) + sigma
+    s_dot = np.maximum(v0 + brake * t, 0.0)
+    s_ddot = np.where(t < t_stop, brake, 0.0)
+    s_end = 0.5 * v0 * t_stop
+    lanes = np.asarray(road.lane_offsets, dtype=float)
+    d_lane = float(lanes[np.argmin(np.abs(lanes - float(ego.d)))])
+    if v0 >= 1.0 and s_end >= 10.0:
+        dp0 = float(ego.d_dot) / v0
+        dpp0 = (float(ego.d_ddot) - dp0 * float(ego.s_ddot)) / v0**2
+        c = quintic_coefficients(float(ego.d), dp0, dpp0, d_lane, 0.0, 0.0, s_end)
+        sg = np.minimum(sigma, s_end)
+        d_s, dp_s, dpp_s = (np.sum(power_basis(sg, 5, r) * c, axis=-1) for r in range(3))
+        d = d_s
+        d_dot = dp_s * s_dot
+        d_ddot = dpp_s * s_dot**2 + dp_s * s_ddot
+    else:
+        d = np.full(t.shape, float(ego.d))
+        d_dot = np.zeros(t.shape)
+        d_ddot = np.zeros(t.shape)
+    rx, ry, rth, rk = road.reference.evaluate(s)
+    cart = _frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
+    reason = int(
+        _check_arrays(
+            cfg, road, 0.5 * ego_length, 0.5 * ego_width, s_dot[None], d[None], cart.v[None],
+            cart.a[None], cart.kappa[None], (cart.theta - rth)[None], check_acceleration=False,
+        )[0]
+    )
+    if occupancy is not None and reason == OK:
+        poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
+        collide, _ = collision_and_clearance(
+            cart.x[None].copy(), cart.y[None].copy(), cart.theta[None].copy(),
+            np.ones(1, dtype=np.bool_), 0.5 * ego_length, 0.5 * ego_width, poly, normals, centres,
+            radii, cfg.collision_margin, cfg.dist_floor,
+        )
+        if collide[0]:
+            reason = COLLISION
+    return Plan(
+        t=t,
+        x=cart.x,
+        y=cart.y,
+        v=cart.v,
+        theta=cart.theta,
+        kappa=cart.kappa,
+        a=cart.a,
+        s=np.asarray(s, dtype=float),
+        s_dot=s_dot,
+        s_ddot=s_ddot,
+        d=d,
+        d_dot=d_dot,
+        d_ddot=d_ddot,
+        feasible=reason == OK,
+        emergency=True,
+        cost=float("inf"),
+        reason=reason,
+        candidates=None,
+        best_index=-1,
+    )

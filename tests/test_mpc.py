@@ -1,0 +1,336 @@
+"""Nominal and tube MPC: LQR equivalence, exact tightening, robust invariance, solvers, fallback."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from safe_tube_env.control import (
+    MPCConfig,
+    NominalMPC,
+    TubeMPC,
+    error_in_tube,
+    footprint_support,
+    heading_frame,
+    inner_zonotope,
+    inputs_from_states,
+    tighten_constraints,
+)
+from safe_tube_env.dynamics import KinematicBicycle
+from safe_tube_env.geometry import HPolytope, Zonotope
+
+CFG = MPCConfig()
+N, DT = CFG.horizon, CFG.dt
+MODEL = KinematicBicycle(CFG.wheelbase)
+W_SMALL = (np.array([-0.02, -0.02, -0.02, -0.005]), np.array([0.02, 0.02, 0.02, 0.005]))
+LOOSE = HPolytope.from_box([-1e3, -1e3], [1e3, 1e3])
+
+
+def straight(v: float, x0: float = 0.0, theta: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(N + 1) * DT
+    d = x0 + v * t
+    xr = np.column_stack([d * np.cos(theta), d * np.sin(theta), np.full(N + 1, v),
+                          np.full(N + 1, theta)])
+    return xr, np.zeros((N, 2))
+
+
+def curved(v: float, delta: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ur = np.tile([0.0, delta], (N, 1))
+    xr = [np.array(x, dtype=float)]
+    for k in range(N):
+        xr.append(MODEL.step(xr[-1], ur[k], DT))
+    return np.array(xr), ur
+
+
+# ------------------------------------------------------------------ closed form
+def test_unconstrained_nominal_mpc_equals_lqr() -> None:
+    xr, ur = straight(10.0)
+    mpc = NominalMPC(CFG)
+    lqr = mpc.lqr(10.0)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.01])
+        sol = mpc.solve(x, xr, ur, LOOSE)
+        assert sol.status == "ok"
+        u_lqr = ur[0] + lqr.K_loc @ (x - xr[0])
+        np.testing.assert_allclose(sol.u, u_lqr, atol=1e-6)
+        np.testing.assert_allclose(sol.xbar[0], x)
+        np.testing.assert_allclose(sol.xbar[1], MODEL.step(xr[0], ur[0], DT)
+                                   + lqr.A_loc @ (x - xr[0]) + lqr.B_loc @ (sol.u - ur[0]),
+                                   atol=1e-9)
+
+
+# ------------------------------------------------------------------ tightening
+def test_tightening_equals_vertex_enumeration() -> None:
+    rng = np.random.default_rng(1)
+    Z = Zonotope(rng.normal(scale=0.05, size=4), rng.normal(scale=0.1, size=(4, 6)))
+    verts = Z.center + np.array(list(itertools.product([-1.0, 1.0], repeat=6))) @ Z.generators.T
+    H = rng.normal(size=(7, 2))
+    b = rng.uniform(5, 10, size=7)
+    theta = np.linspace(0.3, 0.8, N + 1)
+    K = rng.normal(size=(2, 4))
+    kz = verts @ K.T
+    cons = tighten_constraints(H, b, Z, theta, CFG, -kz.min(axis=0), kz.max(axis=0),
+                               np.arange(N + 1))
+    for k in range(N + 1):
+        glob = verts @ heading_frame(theta[k])  # rows T_k^T v
+        margin = (glob[:, :2] @ H.T).max(axis=0)
+        np.testing.assert_allclose(cons.margin_Z[k], margin, atol=1e-12)
+    np.testing.assert_allclose(cons.v_bounds, [-verts[:, 2].min(), CFG.v_max - verts[:, 2].max()])
+    np.testing.assert_allclose(cons.dtheta_bounds, [-CFG.theta_max - verts[:, 3].min(),
+                                                    CFG.theta_max - verts[:, 3].max()])
+    np.testing.assert_allclose(cons.u_hi, CFG.u_hi - kz.max(axis=0))
+    np.testing.assert_allclose(cons.b_tight, b - cons.margin_Z - cons.margin_N - cons.margin_F)
+
+
+def test_tube_solution_tightening_matches_projected_zonotope_vertices() -> None:
+    xr, ur = curved(12.0, 0.05, np.array([0.0, 0.0, 12.0, 0.4]))
+    X = HPolytope(np.array([[0.3, 1.0], [-0.2, -1.0], [1.0, 0.1], [-1.0, 0.0]]),
+                  np.array([8.0, 6.0, 60.0, 10.0]))
+    mpc = TubeMPC(CFG)
+    sol = mpc.solve(xr[0] + [0.05, -0.05, 0.1, 0.01], xr, ur, X, W_SMALL)
+    assert sol.status == "ok" and sol.constraints is not None
+    cons = sol.constraints
+    for k in (0, N):
+        Zk = sol.Z_local.linear_map(heading_frame(xr[k, 3]).T)
+        V = Zonotope(Zk.center[:2], Zk.generators[:2]).vertices()  # exact 2-D vertices
+        np.testing.assert_allclose(cons.margin_Z[k], (V @ X.A.T).max(axis=0), atol=1e-9)
+    KZ = sol.Z_local.linear_map(mpc.lqr(12.0).K_loc)
+    V = Zonotope(KZ.center, KZ.generators).vertices()
+    np.testing.assert_allclose(cons.u_hi, CFG.u_hi - V.max(axis=0), atol=1e-9)
+    np.testing.assert_allclose(cons.u_lo, CFG.u_lo - V.min(axis=0), atol=1e-9)
+    # the plan satisfies the tightened constraints, the applied input is in U
+    P = sol.xbar[:, :2]
+    assert np.all(np.einsum("kj,kj->kj", P @ X.A.T, np.ones_like(cons.b_tight))
+                  <= cons.b_tight + 1e-7)
+    assert np.all(sol.ubar >= cons.u_lo - 1e-7) and np.all(sol.ubar <= cons.u_hi + 1e-7)
+    assert sol.u_in_bounds
+    # the true state is in the tube around xbar_0 (the exact initial constraint)
+    assert error_in_tube(mpc_x := xr[0] + [0.05, -0.05, 0.1, 0.01], sol.xbar[0], sol.Z)
+    assert error_in_tube(mpc_x, sol.xbar[0], sol.Z_local, theta_ref=xr[0, 3])
+
+
+def test_footprint_support_matches_sampled_rotations() -> None:
+    rng = np.random.default_rng(2)
+    n = rng.normal(size=(50, 2))
+    lo = rng.uniform(-np.pi, np.pi, 50)
+    hi = lo + rng.uniform(0.0, 2.0, 50)
+    h = footprint_support(n, lo, hi, 5.0, 2.0)
+    phis = np.linspace(lo, hi, 4001)  # (4001, 50)
+    corners = np.array([[2.5, 1.0], [2.5, -1.0], [-2.5, 1.0], [-2.5, -1.0]])
+    c, s = np.cos(phis), np.sin(phis)
+    best = np.zeros(50)
+    for cx, cy in corners:
+        px, py = c * cx - s * cy, s * cx + c * cy
+        best = np.maximum(best, (px * n[:, 0] + py * n[:, 1]).max(axis=0))
+    assert np.all(h >= best - 1e-12)
+    assert np.all(h <= best + 1e-5 * np.linalg.norm(n, axis=1))
+
+
+def test_inner_zonotope_is_a_subset() -> None:
+    mpc = TubeMPC(CFG)
+    ts = mpc.tube(10.0, 0.0, W_SMALL)
+    assert not ts.init_exact and ts.G_init.shape[1] <= CFG.init_generators
+    Zin = Zonotope(ts.Z_local.center, ts.G_init)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(200, 4))
+    assert np.all(Zin.support(d) <= ts.Z_local.support(d) + 1e-12)
+    # and it keeps a good part of Z along the axes
+    eye = np.vstack([np.eye(4), -np.eye(4)])
+    assert np.all(Zin.support(eye) >= 0.5 * ts.Z_local.support(eye))
+    G, exact = inner_zonotope(Zin, 100, 4)
+    assert exact and np.array_equal(G, ts.G_init)
+
+
+def test_tube_cache_is_conservative() -> None:
+    mpc = TubeMPC(CFG)
+    a = mpc.tube(10.1, 0.301, W_SMALL)
+    b = mpc.tube(10.05, 0.305, W_SMALL)
+    assert a is b
+    # the cached W_local contains the rotated W for every heading mapped to the key
+    lo, hi = W_SMALL
+    Wg = Zonotope(0.5 * (lo + hi), np.diag(0.5 * (hi - lo)))
+    d = np.random.default_rng(4).normal(size=(300, 4))
+    for th in (0.301, 0.305, 0.28, 0.32):
+        assert mpc.tube(10.0, th, W_SMALL) is a
+        rotated = Wg.linear_map(heading_frame(th))
+        assert np.all(rotated.support(d) <= a.W_local.support(d) + 1e-12)
+
+
+# ------------------------------------------------------------------ robust invariance
+def _box_samples(rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    if rng.random() < 0.5:
+        return np.where(rng.random(4) < 0.5, lo, hi)  # a vertex
+    return rng.uniform(lo, hi)
+
+
+def test_tube_is_robustly_invariant_on_the_linearized_plant() -> None:
+    """LTI plant = the MPC's model (straight at 10 m/s) + w in W: the error stays in Z."""
+    v = 10.0
+    lo, hi = W_SMALL
+    mpc = TubeMPC(CFG)
+    lqr = mpc.lqr(v)
+    A, B = lqr.A_loc, lqr.B_loc
+    X = HPolytope.from_box([-1e4, -3.2], [1e4, 3.2])  # lane: footprint margin ~1.6 m + tube
+    rng = np.random.default_rng(5)
+    x = np.array([0.0, 0.4, v, 0.0])
+    s0 = 0.0
+    steps, inside, ok = 150, 0, 0
+    for t in range(steps):
+        xr, ur = straight(v, x0=s0)
+        sol = mpc.solve(x, xr, ur, X, W_SMALL)
+        ok += sol.status == "ok"
+        assert sol.u_in_bounds
+        w = _box_samples(rng, lo, hi)
+        x_next = MODEL.step(xr[0], ur[0], DT) + A @ (x - xr[0]) + B @ (sol.u - ur[0]) + w
+        # the nontrivial claim: e+ = x+ - xbar_1 = A_K (x - xbar_0) + w stays in Z
+        inside += error_in_tube(x_next, sol.xbar[1], sol.Z)
+        assert abs(x_next[1]) <= 3.2 - 1.0 + 1e-6  # footprint inside the lane (true state)
+        x, s0 = x_next, s0 + v * DT
+    assert ok == steps
+    assert inside == steps
+
+
+def test_tube_on_the_nonlinear_bicycle_reports_containment() -> None:
+    lo, hi = W_SMALL
+    mpc = TubeMPC(CFG)
+    rng = np.random.default_rng(6)
+    x = np.array([0.0, 0.0, 8.0, 0.3])
+    X = HPolytope.from_box([-1e4, -1e4], [1e4, 1e4])
+    inside = 0
+    steps = 60
+    for _ in range(steps):
+        xr, ur = curved(8.0, 0.03, np.r_[x[:2], 8.0, x[3]] + [0.0, 0.0, 0.0, 0.0])
+        sol = mpc.solve(x, xr, ur, X, W_SMALL)
+        assert sol.status == "ok"
+        x_next = MODEL.step(x, sol.u, DT) + 0.5 * _box_samples(rng, lo, hi)
+        inside += error_in_tube(x_next, sol.xbar[1], sol.Z_local, theta_ref=xr[1, 3])
+        x = x_next
+    rate = inside / steps
+    print(f"nonlinear bicycle: error in tube on {rate:.3f} of steps")
+    assert rate >= 0.95
+
+
+# ------------------------------------------------------------------ solvers
+def _random_problem(rng: np.random.Generator):
+    v = rng.uniform(4.0, 20.0)
+    theta = rng.uniform(-np.pi, np.pi)
+    delta = rng.uniform(-0.08, 0.08)
+    xr, ur = curved(v, delta, np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), v, theta]))
+    x = xr[0] + rng.normal(scale=[0.2, 0.2, 0.3, 0.03])
+    c, s = np.cos(theta), np.sin(theta)
+    half = np.array([60.0, rng.uniform(2.6, 4.0)])
+    Rm = np.array([[c, -s], [s, c]])
+    A = np.vstack([Rm.T, -Rm.T])
+    b = np.r_[half, half] + A @ (xr[0, :2] + Rm @ [20.0, rng.uniform(-0.3, 0.3)])
+    u_target = rng.uniform(CFG.u_lo, CFG.u_hi) if rng.random() < 0.5 else None
+    return x, xr, ur, HPolytope(A, b), u_target
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_solvers_agree(robust: bool) -> None:
+    rng = np.random.default_rng(7)
+    cls = TubeMPC if robust else NominalMPC
+    mpcs = {s: cls(MPCConfig(solver=s)) for s in ("daqp", "proxqp", "osqp")}
+    n_ok = 0
+    for _ in range(15):
+        x, xr, ur, X, ut = _random_problem(rng)
+        sols = {s: m.solve(x, xr, ur, X, W_SMALL, u_target=ut) for s, m in mpcs.items()}
+        if sols["daqp"].status != "ok":
+            continue
+        n_ok += 1
+        for s in ("proxqp", "osqp"):
+            assert sols[s].status == "ok"
+            np.testing.assert_allclose(sols[s].u, sols["daqp"].u, atol=1e-4)
+    assert n_ok >= 12
+
+
+# ------------------------------------------------------------------ modes and hooks
+def test_policy_target_mode_projects_the_target() -> None:
+    xr, ur = straight(10.0)
+    x = xr[0].copy()
+    mpc = NominalMPC(CFG)
+    target = np.array([1.0, 0.05])
+    sol = mpc.solve(x, xr, ur, LOOSE, u_target=target)
+    np.testing.assert_allclose(sol.u, target, atol=2e-3)
+    # a lane on the left blocks steering left: the projection must deviate and stay feasible
+    lane = HPolytope.from_box([-1e3, -2.0], [1e3, 1.06])
+    sol2 = mpc.solve(x, xr, ur, lane, u_target=target)
+    assert sol2.status == "ok" and sol2.u[1] < target[1] - 1e-3
+    assert np.all(sol2.xbar[1:, 1] <= 1.06 - 1.0 + 1e-7)
+    tube = TubeMPC(CFG).solve(x, xr, ur, LOOSE, W_SMALL, u_target=target)
+    assert tube.status == "ok"
+    np.testing.assert_allclose(tube.u, target, atol=2e-3)
+
+
+def test_terminal_and_stage_sets_are_enforced() -> None:
+    xr, ur = straight(10.0)
+    x = xr[0].copy()
+    slow = HPolytope(np.array([[0.0, 0.0, 1.0, 0.0]]), np.array([9.0]))
+    for mpc in (NominalMPC(CFG), TubeMPC(CFG)):
+        sol = mpc.solve(x, xr, ur, LOOSE, W_SMALL, terminal_set=slow,
+                        state_sets={2: HPolytope(np.array([[0.0, -1.0, 0.0, 0.0]]),
+                                                 np.array([-0.02]))})
+        assert sol.status == "ok"
+        assert sol.xbar[N, 2] <= 9.0 + 1e-7
+        assert sol.xbar[2, 1] >= 0.02 - 1e-7
+
+
+# ------------------------------------------------------------------ infeasibility
+@pytest.mark.parametrize("cls", [NominalMPC, TubeMPC])
+def test_infeasible_problem_falls_back_without_exception(cls: type) -> None:
+    xr, ur = straight(10.0)
+    x = xr[0] + [0.0, 0.1, 0.0, 0.0]
+    mpc = cls(CFG)
+    far = HPolytope.from_box([100.0, 50.0], [120.0, 60.0])
+    sol = mpc.solve(x, xr, ur, far, W_SMALL)
+    assert sol.status == "infeasible"  # no previous plan to fall back on
+    assert np.all(np.isfinite(sol.u))
+    assert np.all(sol.u >= CFG.u_lo) and np.all(sol.u <= CFG.u_hi)
+    assert sol.u[0] == CFG.a_min
+    # with a previous plan: shifted plan + feedback, then braking once the plan runs out
+    assert mpc.solve(x, xr, ur, LOOSE, W_SMALL).status == "ok"
+    statuses = [mpc.solve(x, xr, ur, far, W_SMALL).status for _ in range(N)]
+    assert statuses == ["fallback"] * (N - 1) + ["infeasible"]
+    assert mpc.solve(x, xr, ur, LOOSE, W_SMALL).status == "ok"
+    mpc.reset()
+    assert mpc.solve(x, xr, ur, far, W_SMALL).status == "infeasible"
+
+
+def test_too_large_disturbance_does_not_raise() -> None:
+    xr, ur = straight(10.0)
+    huge = (np.full(4, -1.0), np.full(4, 1.0))  # U ⊖ KZ is empty
+    sol = TubeMPC(CFG).solve(xr[0], xr, ur, LOOSE, huge)
+    assert sol.status in ("fallback", "infeasible")
+    assert np.all(np.isfinite(sol.u)) and np.all(np.abs(sol.u) <= np.abs(CFG.u_lo) + 1e-12)
+
+
+# ------------------------------------------------------------------ helpers and config
+def test_inputs_from_states_inverts_the_model() -> None:
+    u = np.column_stack([np.linspace(-1.0, 1.5, N), np.linspace(-0.2, 0.3, N)])
+    xs = [np.array([1.0, 2.0, 8.0, 0.4])]
+    for k in range(N):
+        xs.append(MODEL.step(xs[-1], u[k], DT))
+    np.testing.assert_allclose(inputs_from_states(np.array(xs), DT, CFG.wheelbase), u,
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"horizon": 0}, "horizon"), ({"dt": -0.1}, "dt"), ({"a_min": 1.0}, "a_min"),
+     ({"R": (0.0, 1.0)}, "R"), ({"solver": "gurobi"}, "solver"),
+     ({"theta_max": 4.0}, "theta_max"), ({"perception_error": (-0.1, 0.0)}, "perception")],
+)
+def test_config_validation(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        MPCConfig(**kwargs)
+
+
+def test_solve_validates_shapes_and_needs_w_for_the_tube() -> None:
+    xr, ur = straight(10.0)
+    with pytest.raises(ValueError, match="x_ref"):
+        NominalMPC(CFG).solve(xr[0], xr[:-1], ur, LOOSE)
+    with pytest.raises(ValueError, match="W"):
+        TubeMPC(CFG).solve(xr[0], xr, ur, LOOSE, None)

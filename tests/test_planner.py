@@ -1,0 +1,138 @@
+"""Tests of the Frenet planner on the reference situations (Werling et al. 2010)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
+from safe_tube_env.perception import PerceivedObstacle
+from safe_tube_env.planning import (
+    REJECTION_REASONS,
+    FrenetPlanner,
+    FrenetState,
+    Plan,
+    PlannerConfig,
+    ReferenceLine,
+    Road,
+    Segment,
+    emergency_stop_plan,
+    frenet_to_cartesian,
+)
+from safe_tube_env.prediction import Occupancy, predict
+
+STRAIGHT = ReferenceLine([Segment(600.0)])
+TWO_LANES = Road(STRAIGHT, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=30.0)
+PLANNER = FrenetPlanner()
+
+
+def _collides(plan: Plan, occ: Occupancy, length: float = 5.0, width: float = 2.0) -> bool:
+    """Independent check with the exact batched SAT of geometry.shapes."""
+    fp = rectangle_corners(np.stack((plan.x, plan.y), -1), plan.theta, length, width)
+    for k in range(1, plan.t.size):
+        for step in (k, k + 1):
+            if step <= occ.n_steps and np.any(polygons_overlap(fp[k], occ.at(step))):
+                return True
+    return False
+
+
+def test_straight_road_keeps_lane_and_reference_speed() -> None:
+    ego = FrenetState(s=10.0, s_dot=12.0)
+    plan = PLANNER.plan(ego, predict([], 4.0, 0.1), TWO_LANES, reference_speed=20.0)
+    assert plan.feasible and not plan.emergency
+    np.testing.assert_allclose(plan.d, 0.0, atol=1e-9)
+    np.testing.assert_allclose(plan.y, 0.0, atol=1e-9)
+    assert plan.v[-1] == pytest.approx(20.0)
+    assert np.all(np.diff(plan.v) >= -1e-9)
+    assert plan.t.shape == (41,) and plan.states().shape == (41, 4)
+    # plan arrays are consistent with the Frenet frame
+    c = frenet_to_cartesian(STRAIGHT, plan.s, plan.s_dot, plan.s_ddot, plan.d, plan.d_dot, 0.0)
+    np.testing.assert_allclose(c.x, plan.x)
+    cands = plan.candidates
+    assert cands is not None and cands.reason_names == REJECTION_REASONS
+    assert cands.cost[plan.best_index] == pytest.approx(plan.cost)
+    assert np.all(np.isinf(cands.cost[cands.reason != 0]))
+    assert np.all(plan.cost <= cands.cost)
+
+
+def test_blocked_lane_changes_lane() -> None:
+    parked = PerceivedObstacle(np.array([45.0, 0.0, 0.0, 0.0]), 5.0, 2.0, STRAIGHT)
+    occ = predict([parked], 4.0, 0.1)
+    ego = FrenetState(s=0.0, s_dot=15.0)
+    plan = PLANNER.plan(ego, occ, TWO_LANES, reference_speed=15.0)
+    assert plan.feasible
+    assert plan.d[-1] == pytest.approx(4.0)
+    assert plan.v[-1] == pytest.approx(15.0)
+    assert not _collides(plan, occ)
+    counts = plan.candidates.counts() if plan.candidates else {}
+    assert counts["collision"] > 0  # staying in lane at speed is rejected
+
+
+def test_crossing_car_yields_or_swerves_without_collision() -> None:
+    # a car crossing the road ahead, perpendicular, at 5 m/s: it reaches the ego lane at t = 3 s,
+    # when the ego at constant 10 m/s would be there too
+    crossing = PerceivedObstacle(np.array([30.0, -15.0, 5.0, np.pi / 2]), 4.5, 1.8, None)
+    occ = predict([crossing], 4.0, 0.1)
+    ego = FrenetState(s=0.0, s_dot=10.0)
+    straight = PLANNER.plan(ego, None, TWO_LANES, reference_speed=10.0)
+    assert _collides(straight, occ)  # the situation needs a reaction
+    plan = PLANNER.plan(ego, occ, TWO_LANES, reference_speed=10.0)
+    assert plan.feasible
+    assert not _collides(plan, occ)
+    assert plan.v.min() < 9.0 or np.abs(plan.d).max() > 1.0
+
+
+def test_curved_road_follows_curve_in_closed_loop() -> None:
+    ref = ReferenceLine([Segment(20.0), Segment(120.0, curvature=1.0 / 60.0), Segment(60.0)])
+    road = Road(ref, lane_offsets=(0.0, 3.5), lane_width=3.5, speed_limit=15.0)
+    ego = FrenetState(s=0.0, s_dot=12.0, d=0.3)
+    for _ in range(24):  # 12 s of receding-horizon execution (0.5 s per cycle)
+        plan = PLANNER.plan(ego, None, road, reference_speed=15.0)
+        assert plan.feasible
+        _, _, th_ref, k_ref = ref.evaluate(plan.s)
+        assert np.all(np.cos(plan.theta - th_ref) > np.cos(0.15))
+        assert np.all(np.abs(plan.d) <= 0.3 + 1e-9)  # never drifts out of the lane
+        ego = plan.frenet_state(5)
+    assert ego.s > 140.0  # through the whole 120 m arc
+    assert abs(ego.d) < 0.05  # converged to the lane centre
+    assert ego.s_dot == pytest.approx(15.0, abs=0.1)
+
+
+def test_all_rejected_returns_flagged_emergency_plan() -> None:
+    # a wall of parked cars across both lanes, too close to stop comfortably
+    wall = [
+        PerceivedObstacle(np.array([12.0, y, 0.0, np.pi / 2]), 8.0, 2.0, None)
+        for y in (-0.5, 4.5)
+    ]
+    occ = predict(wall, 4.0, 0.1)
+    ego = FrenetState(s=0.0, s_dot=20.0)
+    plan = PLANNER.plan(ego, occ, TWO_LANES, reference_speed=20.0)
+    assert not plan.feasible and plan.emergency
+    assert plan.candidates is not None and not np.any(plan.candidates.reason == 0)
+    assert plan.a[1] == pytest.approx(PLANNER.config.a_min)
+    assert plan.reason == REJECTION_REASONS.index("collision")
+
+
+def test_emergency_stop_plan_brakes_in_lane() -> None:
+    ego = FrenetState(s=5.0, s_dot=20.0, d=0.6, d_dot=0.5)
+    plan = emergency_stop_plan(ego, TWO_LANES)
+    assert plan.emergency and plan.feasible
+    t_stop = 20.0 / 8.0
+    assert plan.v[plan.t > t_stop + 1e-9] == pytest.approx(0.0, abs=1e-9)
+    assert plan.s[-1] == pytest.approx(5.0 + 20.0**2 / 16.0)
+    assert plan.d[-1] == pytest.approx(0.0, abs=1e-9)  # back to the lane centre
+    assert np.all(np.abs(plan.kappa[plan.v > 1.0]) < 0.2)
+    slow = emergency_stop_plan(FrenetState(s=0.0, s_dot=0.5, d=1.0), TWO_LANES)
+    np.testing.assert_allclose(slow.d, 1.0)
+
+
+def test_config_validation_and_dt_mismatch() -> None:
+    with pytest.raises(ValueError, match="multiple of dt"):
+        PlannerConfig(terminal_times=(3.05,))
+    with pytest.raises(ValueError, match="a_min < 0 < a_max"):
+        PlannerConfig(a_min=1.0)
+    with pytest.raises(ValueError, match="k_obs"):
+        PlannerConfig(k_obs=-1.0)
+    occ = predict([PerceivedObstacle(np.array([40.0, 0.0, 0.0, 0.0]), 5.0, 2.0)], 4.0, 0.2)
+    with pytest.raises(ValueError, match="differs from the planner step"):
+        PLANNER.plan(FrenetState(s=0.0, s_dot=10.0), occ, TWO_LANES)
