@@ -131,7 +131,8 @@ class PredictionConfig:
     def __post_init__(self) -> None:
         if not np.isfinite(self.short_term_horizon) or self.short_term_horizon < 0.0:
             raise ValueError(
-                f"short_term_horizon must be a finite number >= 0 s, got {self.short_term_horizon!r}"
+                "short_term_horizon must be a finite number >= 0 s, "
+                f"got {self.short_term_horizon!r}"
             )
         unc = tuple(float(u) for u in self.state_uncertainty)
         if len(unc) != 4 or not all(np.isfinite(u) and u >= 0.0 for u in unc):
@@ -270,9 +271,7 @@ def reachable_boxes(
     v_hi = np.maximum(v_hi, v0_hi[:, None])
     v_lo = np.minimum(v_lo, v_cap[:, None])
     with np.errstate(divide="ignore", invalid="ignore"):
-        omega = np.minimum(
-            config.omega_max, np.where(v_lo > 0.0, config.a_lat_max / v_lo, np.inf)
-        )
+        omega = np.minimum(config.omega_max, np.where(v_lo > 0.0, config.a_lat_max / v_lo, np.inf))
     spread = np.cumsum(omega * h, axis=1)  # Omega(tau_{j+1}) upper bound
     t_lo = th0_lo[:, None] - spread
     t_hi = th0_hi[:, None] + spread
@@ -285,7 +284,9 @@ def reachable_boxes(
     vy_min = np.where(smin >= 0.0, v_lo * smin, v_hi * smin)
     vy_max = np.where(smax >= 0.0, v_hi * smax, v_lo * smax)
 
-    def bounds(start_lo: FloatArray, start_hi: FloatArray, rmin: FloatArray, rmax: FloatArray):
+    def bounds(
+        start_lo: FloatArray, start_hi: FloatArray, rmin: FloatArray, rmax: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         zero = np.zeros((n, 1))
         lo_end = start_lo[:, None] + np.concatenate((zero, np.cumsum(rmin * h, axis=1)), axis=1)
         hi_end = start_hi[:, None] + np.concatenate((zero, np.cumsum(rmax * h, axis=1)), axis=1)
@@ -455,12 +456,12 @@ def predict(
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
     if not np.isfinite(horizon) or horizon < 0.0:
         raise ValueError(f"horizon must be a finite number >= 0 s, got {horizon!r}")
-    n_steps = int(round(horizon / dt + 1e-9))
+    n_steps = round(horizon / dt + 1e-9)
     n_short = min(n_steps, int(np.floor(cfg.short_term_horizon / dt + 1e-9)))
     obs = list(obstacles)
     n = len(obs)
     polygons = np.zeros((n_steps, n, 4, 2))
-    times = dt * np.arange(1, n_steps + 1)
+    times = (dt * np.arange(1, n_steps + 1)).astype(np.float64)
     if n > 0 and n_steps > 0:
         states = np.stack([np.asarray(o.state, dtype=float).reshape(4) for o in obs])
         lengths = np.array([float(o.length) for o in obs])
@@ -469,7 +470,7 @@ def predict(
             lo, hi = reachable_boxes(states, lengths, widths, n_short, dt, cfg)
             polygons[:n_short] = box_polygon(lo, hi)
         if n_steps > n_short:
-            t_long = dt * np.arange(n_short, n_steps + 1)
+            t_long = (dt * np.arange(n_short, n_steps + 1)).astype(np.float64)
             for i, o in enumerate(obs):
                 pos, heading = _particle_positions(o, t_long)
                 polygons[n_short:, i] = _swept_rectangles(pos, heading, lengths[i], widths[i])
@@ -519,8 +520,8 @@ def sample_obstacle_model(
     """
     unc = np.asarray(config.state_uncertainty)
     state = np.asarray(state, dtype=float).reshape(4)
-    n_fine = int(round(duration / fine_dt))
-    per_switch = max(1, int(round(switch_dt / fine_dt)))
+    n_fine = round(duration / fine_dt)
+    per_switch = max(1, round(switch_dt / fine_dt))
     n_switch = -(-n_fine // per_switch)
     vertex = rng.integers(0, 2, size=(n_traj, 4)) * 2.0 - 1.0
     uniform = rng.uniform(-1.0, 1.0, size=(n_traj, 4))
@@ -561,7 +562,7 @@ def sample_obstacle_model(
         th = th + w * fine_dt
         v = v_new
         out[:, j + 1] = np.stack((px, py, v, th), axis=-1)
-    return fine_dt * np.arange(n_fine + 1), out
+    return (fine_dt * np.arange(n_fine + 1)).astype(np.float64), out
 
 
 def _travel(v: FloatArray, a: FloatArray, h: float, v_new: FloatArray) -> FloatArray:

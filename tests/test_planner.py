@@ -89,7 +89,7 @@ def test_curved_road_follows_curve_in_closed_loop() -> None:
     for _ in range(24):  # 12 s of receding-horizon execution (0.5 s per cycle)
         plan = PLANNER.plan(ego, None, road, reference_speed=15.0)
         assert plan.feasible
-        _, _, th_ref, k_ref = ref.evaluate(plan.s)
+        _, _, th_ref, _ = ref.evaluate(plan.s)
         assert np.all(np.cos(plan.theta - th_ref) > np.cos(0.15))
         assert np.all(np.abs(plan.d) <= 0.3 + 1e-9)  # never drifts out of the lane
         ego = plan.frenet_state(5)
@@ -101,8 +101,7 @@ def test_curved_road_follows_curve_in_closed_loop() -> None:
 def test_all_rejected_returns_flagged_emergency_plan() -> None:
     # a wall of parked cars across both lanes, too close to stop comfortably
     wall = [
-        PerceivedObstacle(np.array([12.0, y, 0.0, np.pi / 2]), 8.0, 2.0, None)
-        for y in (-0.5, 4.5)
+        PerceivedObstacle(np.array([12.0, y, 0.0, np.pi / 2]), 8.0, 2.0, None) for y in (-0.5, 4.5)
     ]
     occ = predict(wall, 4.0, 0.1)
     ego = FrenetState(s=0.0, s_dot=20.0)
@@ -136,3 +135,61 @@ def test_config_validation_and_dt_mismatch() -> None:
     occ = predict([PerceivedObstacle(np.array([40.0, 0.0, 0.0, 0.0]), 5.0, 2.0)], 4.0, 0.2)
     with pytest.raises(ValueError, match="differs from the planner step"):
         PLANNER.plan(FrenetState(s=0.0, s_dot=10.0), occ, TWO_LANES)
+
+
+def test_fused_kernel_matches_numpy_reference() -> None:
+    from safe_tube_env.planning.frenet import _frenet_to_cartesian_arrays
+    from safe_tube_env.planning.frenet_planner import _check_arrays, _evaluate_candidates
+
+    cfg = PlannerConfig()
+    rng = np.random.default_rng(5)
+    ref = ReferenceLine([Segment(30.0), Segment(80.0, curvature=1.0 / 25.0)])
+    road = Road(ref, lane_offsets=(0.0, 3.5), lane_width=3.5)
+    n_T, n_V, n_D, n_t = 2, 5, 4, 12
+    s = np.cumsum(rng.uniform(0.0, 3.0, size=(n_T, n_V, n_t)), axis=-1)
+    s_dot = rng.uniform(-0.5, 36.0, size=(n_T, n_V, n_t))
+    s_ddot = rng.uniform(-9.0, 5.0, size=(n_T, n_V, n_t))
+    d = rng.uniform(-2.5, 5.5, size=(n_T, n_D, n_t))
+    d_dot = rng.uniform(-2.0, 2.0, size=(n_T, n_D, n_t))
+    d_ddot = rng.uniform(-2.0, 2.0, size=(n_T, n_D, n_t))
+    rx, ry, rth, rk = ref.evaluate(s)
+    kin = [cfg.v_max, cfg.a_min, cfg.a_max, cfg.kappa_max, cfg.curvature_min_speed]
+    limits = np.array([*kin, road.d_min, road.d_max, 1e-6])
+    x, y, theta, reason = _evaluate_candidates(
+        rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot, limits, 2.5, 1.0
+    )
+    lon = (slice(None), None, slice(None), slice(None))
+    lat = (slice(None), slice(None), None, slice(None))
+    c = _frenet_to_cartesian_arrays(
+        rx[lon],
+        ry[lon],
+        rth[lon],
+        rk[lon],
+        s_dot[lon],
+        s_ddot[lon],
+        d[lat],
+        d_dot[lat],
+        d_ddot[lat],
+    )
+    shape = (n_T, n_D, n_V, n_t)
+
+    def flat(z: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(z, shape).reshape(-1, n_t)
+
+    np.testing.assert_allclose(x, flat(c.x))
+    np.testing.assert_allclose(y, flat(c.y))
+    np.testing.assert_allclose(theta, flat(c.theta))
+    expected = _check_arrays(
+        cfg,
+        road,
+        2.5,
+        1.0,
+        flat(s_dot[lon]),
+        flat(d[lat]),
+        flat(c.v),
+        flat(c.a),
+        flat(c.kappa),
+        flat(c.theta - rth[lon]),
+    )
+    np.testing.assert_array_equal(reason, expected)
+    assert len(set(reason.tolist())) >= 3  # several rejection reasons exercised

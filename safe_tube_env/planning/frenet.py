@@ -227,7 +227,9 @@ def cartesian_to_frenet(
     _, _, rth, rk = reference.evaluate(s)
     one_kd = 1.0 - rk * d
     if np.any(one_kd <= 0.0):
-        raise ValueError("a point lies beyond the reference's centre of curvature (1 - kappa d <= 0)")
+        raise ValueError(
+            "a point lies beyond the reference's centre of curvature (1 - kappa d <= 0)"
+        )
     dth = theta - rth
     c, sn = np.cos(dth), np.sin(dth)
     A = v * c
@@ -245,6 +247,10 @@ def cartesian_to_frenet(
         return float(z) if z.ndim == 0 else z
 
     return FrenetState(
-        s=out(s), s_dot=out(s_dot), s_ddot=out(s_ddot), d=out(d), d_dot=out(d_dot),
+        s=out(s),
+        s_dot=out(s_dot),
+        s_ddot=out(s_ddot),
+        d=out(d),
+        d_dot=out(d_dot),
         d_ddot=out(d_ddot),
     )

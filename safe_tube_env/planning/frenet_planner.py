@@ -153,7 +153,9 @@ class PlannerConfig:
             raise ValueError(f"dt must be a positive number of seconds, got {self.dt!r}")
         times = tuple(float(t) for t in self.terminal_times)
         if not times or not all(np.isfinite(t) and t > 0.0 for t in times):
-            raise ValueError(f"terminal_times must be positive durations, got {self.terminal_times!r}")
+            raise ValueError(
+                f"terminal_times must be positive durations, got {self.terminal_times!r}"
+            )
         horizon = max(times)
         if abs(horizon / self.dt - round(horizon / self.dt)) > 1e-6:
             raise ValueError(
@@ -198,7 +200,7 @@ class PlannerConfig:
     @property
     def n_steps(self) -> int:
         """Number of steps ``N`` of the time grid ``t_0..t_N``."""
-        return int(round(self.horizon / self.dt))
+        return round(self.horizon / self.dt)
 
 
 @dataclass(frozen=True)
@@ -519,6 +521,114 @@ def collision_and_clearance(
     return collide, s_obs
 
 
+@numba.njit(cache=True, nogil=True)
+def _evaluate_candidates(
+    rx: FloatArray,
+    ry: FloatArray,
+    rth: FloatArray,
+    rk: FloatArray,
+    s_dot: FloatArray,
+    s_ddot: FloatArray,
+    d: FloatArray,
+    d_dot: FloatArray,
+    d_ddot: FloatArray,
+    limits: FloatArray,
+    half_length: float,
+    half_width: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+    """Fused Frenet -> Cartesian conversion and kinematic/road checks of all candidates.
+
+    Same formulas as :func:`safe_tube_env.planning.frenet._frenet_to_cartesian_arrays` and the
+    same checks, in the same priority, as :func:`_check_arrays` (which the tests compare with).
+
+    Parameters
+    ----------
+    rx, ry, rth, rk, s_dot, s_ddot : ndarray, shape (n_T, n_V, N + 1)
+        Reference pose at ``s(t)`` and the longitudinal profiles.
+    d, d_dot, d_ddot : ndarray, shape (n_T, n_D, N + 1)
+        Lateral profiles.
+    limits : ndarray, shape (8,)
+        ``v_max, a_min, a_max, kappa_max, curvature_min_speed, d_lo, d_hi, tol``.
+    half_length, half_width : float
+        Half ego size, m.
+
+    Returns
+    -------
+    x, y, theta : ndarray, shape (n_T * n_D * n_V, N + 1)
+        Candidate poses (order ``T``, then ``d_T``, then ``v_T``).
+    reason : ndarray of int8, shape (n_T * n_D * n_V,)
+    """
+    n_T, n_V, n_t = s_dot.shape
+    n_D = d.shape[1]
+    n_c = n_T * n_D * n_V
+    v_max, a_min, a_max, k_max, k_speed, d_lo, d_hi, tol = (
+        limits[0],
+        limits[1],
+        limits[2],
+        limits[3],
+        limits[4],
+        limits[5],
+        limits[6],
+        limits[7],
+    )
+    x = np.empty((n_c, n_t))
+    y = np.empty((n_c, n_t))
+    theta = np.empty((n_c, n_t))
+    reason = np.zeros(n_c, dtype=np.int8)
+    i = 0
+    for it in range(n_T):
+        for idd in range(n_D):
+            for iv in range(n_V):
+                bad_speed = False
+                bad_acc = False
+                bad_kappa = False
+                off = False
+                for k in range(n_t):
+                    sr = np.sin(rth[it, iv, k])
+                    cr = np.cos(rth[it, iv, k])
+                    dd = d[it, idd, k]
+                    x[i, k] = rx[it, iv, k] - dd * sr
+                    y[i, k] = ry[it, iv, k] + dd * cr
+                    kr = rk[it, iv, k]
+                    sd = s_dot[it, iv, k]
+                    one_kd = 1.0 - kr * dd
+                    A = sd * one_kd
+                    B = d_dot[it, idd, k]
+                    ks = kr * sd
+                    Pt = s_ddot[it, iv, k] * one_kd - 2.0 * ks * B
+                    Pn = d_ddot[it, idd, k] + A * ks
+                    v = np.sqrt(A * A + B * B)
+                    dth = np.arctan2(B, A)
+                    theta[i, k] = rth[it, iv, k] + dth
+                    if k == 0:
+                        continue
+                    if sd < -tol or v > v_max + tol:
+                        bad_speed = True
+                    if v > 1e-9:
+                        a = (A * Pt + B * Pn) / v
+                        kap = (A * Pn - B * Pt) / (v * v * v)
+                    else:
+                        a = Pt
+                        kap = 0.0
+                    if a < a_min - tol or a > a_max + tol:
+                        bad_acc = True
+                    if abs(kap) > k_max + tol and v >= k_speed:
+                        bad_kappa = True
+                    ext = half_length * abs(np.sin(dth)) + half_width * abs(np.cos(dth))
+                    if dd - ext < d_lo - tol or dd + ext > d_hi + tol:
+                        off = True
+                if bad_speed:
+                    reason[i] = SPEED
+                elif bad_acc:
+                    reason[i] = ACCELERATION
+                elif bad_kappa:
+                    reason[i] = CURVATURE
+                elif off:
+                    reason[i] = OFF_ROAD
+                i += 1
+    return x, y, theta, reason
+
+
 # ---------------------------------------------------------------------------------------- planner
 class FrenetPlanner:
     """Werling et al. (2010) sampling planner in the Frenet frame of the road's reference line.
@@ -533,7 +643,7 @@ class FrenetPlanner:
         self.config = PlannerConfig() if config is None else config
         cfg = self.config
         n = cfg.n_steps
-        self._t = cfg.dt * np.arange(n + 1)
+        self._t = (cfg.dt * np.arange(n + 1)).astype(np.float64)
         T = np.asarray(cfg.terminal_times)
         self._T = T
         tau = np.minimum(self._t[None, :], T[:, None])  # (n_T, N+1): hold after T
@@ -624,37 +734,47 @@ class FrenetPlanner:
         s = s + v_t[None, :, None] * self._rest[:, None, :]  # constant speed after T
         rx, ry, rth, rk = road.reference.evaluate(s)  # (n_T, n_V, N+1)
 
-        # combine by broadcasting to (n_T, n_D, n_V, N+1)
-        lat = (slice(None), slice(None), None, slice(None))
-        lon = (slice(None), None, slice(None), slice(None))
-        cart = _frenet_to_cartesian_arrays(
-            rx[lon], ry[lon], rth[lon], rk[lon], s_dot[lon], s_ddot[lon], d[lat], d_dot[lat],
-            d_ddot[lat],
+        # fused conversion + checks over the (n_T, n_D, n_V) product, no per-candidate Python loop
+        limits = np.array(
+            [
+                cfg.v_max,
+                cfg.a_min,
+                cfg.a_max,
+                cfg.kappa_max,
+                cfg.curvature_min_speed,
+                road.d_min + cfg.road_margin,
+                road.d_max - cfg.road_margin,
+                _TOL,
+            ]
         )
-        shape = (n_T, n_D, n_V, self._t.size)
-        n_c = n_T * n_D * n_V
-
-        def flat(z: FloatArray) -> FloatArray:
-            return np.ascontiguousarray(np.broadcast_to(z, shape).reshape(n_c, -1))
-
-        x, y, theta = flat(cart.x), flat(cart.y), flat(cart.theta)
-        dtheta = theta - flat(rth[lon])
-        reason = _check_arrays(
-            cfg,
-            road,
+        x, y, theta, reason = _evaluate_candidates(
+            rx,
+            ry,
+            rth,
+            rk,
+            s_dot,
+            s_ddot,
+            d,
+            d_dot,
+            d_ddot,
+            limits,
             0.5 * ego_length,
             0.5 * ego_width,
-            flat(s_dot[lon]),
-            flat(d[lat]),
-            flat(cart.v),
-            flat(cart.a),
-            flat(cart.kappa),
-            dtheta,
         )
         poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
         collide, s_obs = collision_and_clearance(
-            x, y, theta, reason == OK, 0.5 * ego_length, 0.5 * ego_width, poly, normals, centres,
-            radii, cfg.collision_margin, cfg.dist_floor,
+            x,
+            y,
+            theta,
+            reason == OK,
+            0.5 * ego_length,
+            0.5 * ego_width,
+            poly,
+            normals,
+            centres,
+            radii,
+            cfg.collision_margin,
+            cfg.dist_floor,
         )
         reason[collide] = COLLISION
 
@@ -697,19 +817,30 @@ class FrenetPlanner:
         it, idd, iv = np.unravel_index(best, (n_T, n_D, n_V))
 
         def lonb(z: FloatArray) -> FloatArray:
-            return np.asarray(z[it, iv], dtype=float).copy()
+            return np.asarray(z[it, iv], dtype=np.float64).copy()
 
         def latb(z: FloatArray) -> FloatArray:
-            return np.asarray(z[it, idd], dtype=float).copy()
+            return np.asarray(z[it, idd], dtype=np.float64).copy()
 
+        best_cart = _frenet_to_cartesian_arrays(
+            lonb(rx),
+            lonb(ry),
+            lonb(rth),
+            lonb(rk),
+            lonb(s_dot),
+            lonb(s_ddot),
+            latb(d),
+            latb(d_dot),
+            latb(d_ddot),
+        )
         return Plan(
             t=self._t.copy(),
             x=x[best].copy(),
             y=y[best].copy(),
-            v=flat(cart.v)[best].copy(),
+            v=best_cart.v,
             theta=theta[best].copy(),
-            kappa=flat(cart.kappa)[best].copy(),
-            a=flat(cart.a)[best].copy(),
+            kappa=best_cart.kappa,
+            a=best_cart.a,
             s=lonb(s),
             s_dot=lonb(s_dot),
             s_ddot=lonb(s_ddot),
@@ -765,7 +896,7 @@ def emergency_stop_plan(
     """
     cfg = PlannerConfig() if config is None else config
     ego = ego_frenet_state
-    t = cfg.dt * np.arange(cfg.n_steps + 1)
+    t = (cfg.dt * np.arange(cfg.n_steps + 1)).astype(np.float64)
     v0 = max(float(ego.s_dot), 0.0)
     brake = cfg.a_min
     t_stop = v0 / -brake
@@ -794,16 +925,34 @@ def emergency_stop_plan(
     cart = _frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
     reason = int(
         _check_arrays(
-            cfg, road, 0.5 * ego_length, 0.5 * ego_width, s_dot[None], d[None], cart.v[None],
-            cart.a[None], cart.kappa[None], (cart.theta - rth)[None], check_acceleration=False,
+            cfg,
+            road,
+            0.5 * ego_length,
+            0.5 * ego_width,
+            s_dot[None],
+            d[None],
+            cart.v[None],
+            cart.a[None],
+            cart.kappa[None],
+            (cart.theta - rth)[None],
+            check_acceleration=False,
         )[0]
     )
     if occupancy is not None and reason == OK:
         poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
         collide, _ = collision_and_clearance(
-            cart.x[None].copy(), cart.y[None].copy(), cart.theta[None].copy(),
-            np.ones(1, dtype=np.bool_), 0.5 * ego_length, 0.5 * ego_width, poly, normals, centres,
-            radii, cfg.collision_margin, cfg.dist_floor,
+            cart.x[None].copy(),
+            cart.y[None].copy(),
+            cart.theta[None].copy(),
+            np.ones(1, dtype=np.bool_),
+            0.5 * ego_length,
+            0.5 * ego_width,
+            poly,
+            normals,
+            centres,
+            radii,
+            cfg.collision_margin,
+            cfg.dist_floor,
         )
         if collide[0]:
             reason = COLLISION
