@@ -67,6 +67,8 @@ class Perception:
         Simulation time, s.
     ego_length, ego_width : float
         Ego footprint, m.
+    reference_speed : float or None
+        The mission's desired speed, m/s (``None``: the road's speed limit).
     """
 
     ego: FloatArray
@@ -75,6 +77,7 @@ class Perception:
     time: float
     ego_length: float = 5.0
     ego_width: float = 2.0
+    reference_speed: float | None = None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Perception):
@@ -85,6 +88,7 @@ class Perception:
             and self.road == other.road
             and self.time == other.time
             and (self.ego_length, self.ego_width) == (other.ego_length, other.ego_width)
+            and self.reference_speed == other.reference_speed
         )
 
     __hash__ = None  # type: ignore[assignment]

@@ -40,7 +40,12 @@ class NoiseConfig:
     ----------
     perception : tuple of 4 floats
         Bound on the perception error of ``[p_x, p_y, v, theta]`` (m, m, m/s, rad), for the ego
-        and for every other car; each step draws the error uniformly in the box.
+        and for every other car.
+    perception_rate : float or None
+        The perception error is a bounded random walk (localization and tracking errors are
+        slowly varying biases, not white noise): each step it moves by at most
+        ``perception_rate * bound`` per component (uniform increments, reflected at the bound).
+        ``None`` draws it independently and uniformly in the box each step (white).
     control : tuple of 2 floats
         Bound on the additive control disturbance on ``[a, delta]`` (m/s², rad), drawn uniformly.
     wheelbase : float or None
@@ -51,6 +56,7 @@ class NoiseConfig:
 
     perception: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     control: tuple[float, float] = (0.0, 0.0)
+    perception_rate: float | None = 0.1
     wheelbase: float | None = None
     accel_gain: float = 1.0
     steer_gain: float = 1.0
@@ -62,6 +68,10 @@ class NoiseConfig:
             raise ValueError(f"control needs 2 bounds [a, delta], got {self.control}")
         _check_nonneg("perception noise bounds", tuple(self.perception))
         _check_nonneg("control disturbance bounds", tuple(self.control))
+        if self.perception_rate is not None and not (0.0 < self.perception_rate <= 2.0):
+            raise ValueError(
+                f"perception_rate must be in (0, 2] or None (white), got {self.perception_rate!r}"
+            )
         if self.wheelbase is not None and (not np.isfinite(self.wheelbase) or self.wheelbase <= 0):
             raise ValueError(f"wheelbase must be positive, got {self.wheelbase!r}")
         for name in ("accel_gain", "steer_gain"):
@@ -74,6 +84,7 @@ class NoiseConfig:
         return NoiseConfig(
             perception=tuple(factor * p for p in self.perception),  # type: ignore[arg-type]
             control=tuple(factor * c for c in self.control),  # type: ignore[arg-type]
+            perception_rate=self.perception_rate,
             wheelbase=self.wheelbase,
             accel_gain=self.accel_gain,
             steer_gain=self.steer_gain,

@@ -122,6 +122,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._perception: Perception | None = None
         self._last_action = np.zeros(2)
         self._sd = (0.0, 0.0)
+        self._errors: dict[int, FloatArray] = {}
         self._frenet = (0.0,) * 7
 
     # ------------------------------------------------------------------ public
@@ -151,6 +152,51 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """EVALUATION ONLY: the true noise bounds and plant mismatch (controllers must not read it)."""
         return self._noise
 
+    def oracle_disturbance_bound(self, v_max: float | None = None) -> FloatArray:
+        """EVALUATION ONLY: halfwidths (4,) bounding the one-step residual of perceived states.
+
+        The residual a controller sees is ``r = x̃⁺ - f(x̃, u)`` with ``f`` the nominal model and
+        ``x̃ = x + n`` the perceived state. It splits into three parts, each bounded per component
+        and summed (triangle inequality):
+
+        * plant mismatch ``x⁺ - f(x, u)`` (wheelbase, actuator gains, control disturbance),
+          maximized over a dense grid of speeds, headings, inputs and disturbance corners;
+        * the change of the perception error ``n⁺ - n`` (``rate * bound``; ``2 bound`` if white);
+        * the model's sensitivity to the perception error, ``f(x, u) - f(x + n, u) + n``,
+          maximized over the same grid and the corners of the error box.
+
+        The grid maxima are inflated by 2 % (the functions are smooth; the grid is fine).
+        """
+        nz = self._noise
+        cfg = self.config
+        vm = cfg.v_max if v_max is None else float(v_max)
+        dt = cfg.dt
+        v = np.linspace(0.0, vm, 13)
+        th = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+        a = np.linspace(cfg.action.a_min, cfg.action.a_max, 7)
+        de = np.linspace(-cfg.action.delta_max, cfg.action.delta_max, 9)
+        V, TH, Aa, DE = (g.reshape(-1) for g in np.meshgrid(v, th, a, de, indexing="ij"))
+        x = np.stack((np.zeros_like(V), np.zeros_like(V), V, TH), axis=-1)
+        u = np.stack((Aa, DE), axis=-1)
+        f_nom = self.model.step(x, u, dt)
+        mismatch = np.zeros(4)
+        for wa in (-1.0, 1.0):
+            for wd in (-1.0, 1.0):
+                w = np.array([wa * nz.control[0], wd * nz.control[1]])
+                u_true = np.stack((nz.accel_gain * Aa, nz.steer_gain * DE), axis=-1) + w
+                diff = self._plant.step(x, u_true, dt) - f_nom
+                diff[:, 3] = _wrap(diff[:, 3])
+                mismatch = np.maximum(mismatch, np.abs(diff).max(axis=0))
+        bound = np.asarray(nz.perception, dtype=float)
+        change = 2.0 * bound if nz.perception_rate is None else nz.perception_rate * bound
+        sens = np.zeros(4)
+        for signs in np.array(np.meshgrid(*[[-1.0, 1.0]] * 4)).reshape(4, -1).T:
+            n = signs * bound
+            diff = f_nom - self.model.step(x + n, u, dt) + n
+            diff[:, 3] = _wrap(diff[:, 3])
+            sens = np.maximum(sens, np.abs(diff).max(axis=0))
+        return np.asarray(1.02 * (mismatch + sens) + change, dtype=float)
+
     # --------------------------------------------------------------- gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -164,6 +210,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._t = 0.0
         self._steps = 0
         self._last_action = np.zeros(2)
+        self._errors = {}
         self.overlay.clear()
         self._perception = self._perceive()
         collision, min_gap, _ = self._contacts()
@@ -278,20 +325,40 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         offroad = bool(np.any((d[2:] < road.d_min) | (d[2:] > road.d_max)))
         return collision, min_gap, offroad
 
+    def _perception_error(self, key: int) -> FloatArray:
+        """Next perception error of object ``key`` (-1: the ego), bounded by the preset.
+
+        A bounded random walk: increments uniform in ``rate * bound``, reflected at the bound
+        (or white uniform noise when ``perception_rate`` is None).
+        """
+        bound = np.asarray(self._noise.perception, dtype=float)
+        rate = self._noise.perception_rate
+        prev = self._errors.get(key)
+        if rate is None or prev is None:
+            err = self.np_random.uniform(-1.0, 1.0, 4) * bound
+        else:
+            err = prev + rate * bound * self.np_random.uniform(-1.0, 1.0, 4)
+            over = err > bound
+            err = np.where(over, 2.0 * bound - err, err)
+            under = err < -bound
+            err = np.where(under, -2.0 * bound - err, err)
+            err = np.clip(err, -bound, bound)
+        self._errors[key] = err
+        return err
+
     def _perceive(self) -> Perception:
         assert self._traffic is not None and self._spec is not None
-        bound = np.asarray(self._noise.perception)
-        ego = self._x + self.np_random.uniform(-1.0, 1.0, 4) * bound
+        ego = self._x + self._perception_error(-1)
         states = self._traffic.states()
         sizes = self._traffic.sizes()
-        noise = self.np_random.uniform(-1.0, 1.0, states.shape) * bound
         obstacles = []
         for i in range(len(states)):
+            err = self._perception_error(i)  # advanced for every car, in range or not
             if np.hypot(*(states[i, :2] - self._x[:2])) > self.config.sensor_range:
                 continue
             obstacles.append(
                 PerceivedObstacle(
-                    state=states[i] + noise[i],
+                    state=states[i] + err,
                     length=float(sizes[i, 0]),
                     width=float(sizes[i, 1]),
                     lane=self._traffic.lane_of(i),
@@ -304,6 +371,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             time=self._t,
             ego_length=self.config.ego_length,
             ego_width=self.config.ego_width,
+            reference_speed=self._spec.reference_speed,
         )
 
     def _observation(self, p: Perception) -> NDArray[np.float32]:
