@@ -43,9 +43,7 @@ __all__ = [
 ]
 
 
-def dlqr(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike
-) -> tuple[FloatArray, FloatArray]:
+def dlqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Infinite-horizon discrete LQR, ``u = K x``.
 
     Solves the discrete algebraic Riccati equation (``scipy.linalg.solve_discrete_are``)

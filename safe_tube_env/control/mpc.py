@@ -122,7 +122,7 @@ class MPCConfig:
         Prediction horizon ``N`` (steps), ``>= 1``.
     dt : float, default 0.05
         Step, s.
-    wheelbase : float, default 2.85
+    wheelbase : float, default 2.7
         Controller's model wheelbase, m.
     Q : tuple of 4 floats, default (10, 10, 1, 1)
         Heading-frame state weights on ``[longitudinal, lateral, speed, heading]`` errors
@@ -137,8 +137,11 @@ class MPCConfig:
         Steering bound, rad, in ``(0, pi/2)``.
     v_max : float, default 30.0
         Speed bound, m/s, ``> 0`` (the lower bound is 0).
-    theta_max : float, default 0.6
-        Heading-error bound ``|theta - theta_ref|``, rad, in ``(0, pi)``.
+    theta_max : float, default 0.2
+        Heading-error bound ``|theta - theta_ref|``, rad, in ``(0, pi)``. It also sets the
+        heading range of the footprint tightening (``theta_ref_k ± theta_max``), so a large value
+        costs lateral room: ``0.2`` rad gives a lateral footprint margin of 1.48 m for a 5 x 2 m
+        car (``0.6``: 2.24 m, which no 3.5 m lane accommodates).
     car_length, car_width : float, default 5.0, 2.0
         Ego footprint, m (the footprint must lie in ``X_c``).
     perception_error : tuple of 2 floats, default (0, 0)
@@ -159,12 +162,12 @@ class MPCConfig:
         Outward rounding grid of ``W`` per state dimension, ``> 0``.
     cache_size : int, default 64
         Number of cached tubes, ``>= 1``.
-    target_weight : float, default 1e4
+    target_weight : float, default 100
         Weight of ``||u - u_target||²`` (inputs normalized by the half-ranges of ``U``) in
         policy-target mode, ``> 0``.
     target_tracking_scale : float, default 1e-3
         Factor on the tracking cost in policy-target mode, ``>= 0``.
-    xi_regularization : float, default 1e-6
+    xi_regularization : float, default 1e-5
         Small weight on ``||ξ||²`` that makes the QP strictly convex in ``ξ`` (``x̄_0`` depends on
         ``ξ`` only through 4 dimensions), ``> 0``.
     solver : str, default "daqp"
@@ -178,7 +181,7 @@ class MPCConfig:
 
     horizon: int = 5
     dt: float = 0.05
-    wheelbase: float = 2.85
+    wheelbase: float = 2.7
     Q: tuple[float, float, float, float] = (10.0, 10.0, 1.0, 1.0)
     R: tuple[float, float] = (0.1, 1.0)
     v_floor: float = 3.0
@@ -186,7 +189,7 @@ class MPCConfig:
     a_max: float = 3.0
     delta_max: float = 0.5
     v_max: float = 30.0
-    theta_max: float = 0.6
+    theta_max: float = 0.2
     car_length: float = 5.0
     car_width: float = 2.0
     perception_error: tuple[float, float] = (0.0, 0.0)
@@ -198,9 +201,9 @@ class MPCConfig:
     heading_quantum: float = 0.035
     w_quantum: tuple[float, float, float, float] = (1e-3, 1e-3, 1e-3, 2e-4)
     cache_size: int = 64
-    target_weight: float = 1e4
+    target_weight: float = 100.0
     target_tracking_scale: float = 1e-3
-    xi_regularization: float = 1e-6
+    xi_regularization: float = 1e-5
     solver: str = "daqp"
     solver_options: tuple[tuple[str, Any], ...] = ()
     fallback_heading_gain: float = 1.0
@@ -249,8 +252,9 @@ class MPCConfig:
         if len(self.perception_error) != 2 or any(
             not np.isfinite(p) or p < 0 for p in self.perception_error
         ):
-            raise ValueError(f"perception_error must be 2 values in [0, inf) m, got "
-                             f"{self.perception_error!r}")
+            raise ValueError(
+                f"perception_error must be 2 values in [0, inf) m, got {self.perception_error!r}"
+            )
         if len(self.w_quantum) != 4 or any(not np.isfinite(q) or q <= 0 for q in self.w_quantum):
             raise ValueError(f"w_quantum must be 4 values in (0, inf), got {self.w_quantum!r}")
         if self.mrpi_max_order is not None and not self.mrpi_max_order >= 1:
@@ -685,7 +689,7 @@ class _LTVMPC:
     def lqr(self, v_ref: float) -> HeadingFrameLQR:
         """Heading-frame LQR at the quantized design speed ``max(v_ref, v_floor)`` (cached)."""
         cfg = self.config
-        key = int(round(max(float(v_ref), cfg.v_floor) / cfg.speed_quantum))
+        key = round(max(float(v_ref), cfg.v_floor) / cfg.speed_quantum)
         hit = self._lqr_cache.get(key)
         if hit is not None:
             return hit
@@ -710,7 +714,7 @@ class _LTVMPC:
         wq = np.asarray(cfg.w_quantum)
         ilo = np.floor(lo / wq).astype(np.int64)
         ihi = np.ceil(hi / wq).astype(np.int64)
-        ith = int(round(float(theta_ref) / cfg.heading_quantum))
+        ith = round(float(theta_ref) / cfg.heading_quantum)
         key = (round(lqr.speed / cfg.speed_quantum), ith, tuple(ilo), tuple(ihi))
         hit = self._tube_cache.get(key)
         if hit is not None:

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import qpsolvers
+import scipy.sparse
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
@@ -49,20 +50,20 @@ DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "proxqp": {"backend": "dense", "eps_abs": 1e-9, "eps_rel": 0.0},
     # OSQP is first order: tight tolerances plus polishing to agree with the active-set solvers.
     "osqp": {
-        "eps_abs": 1e-9,
-        "eps_rel": 1e-9,
-        "polish": True,
-        "max_iter": 20000,
+        "eps_abs": 1e-8,
+        "eps_rel": 1e-8,
+        "polishing": True,
+        "max_iter": 50000,
         "verbose": False,
     },
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
 }
 """Per-backend keyword arguments forwarded to ``qpsolvers.solve_qp``."""
 
+_SPARSE_SOLVERS = frozenset({"osqp", "clarabel"})
 
-def prediction_matrices(
-    A: FloatArray, B: FloatArray, c: FloatArray, out: FloatArray
-) -> FloatArray:
+
+def prediction_matrices(A: FloatArray, B: FloatArray, c: FloatArray, out: FloatArray) -> FloatArray:
     """Condensed LTV prediction ``dx_k = Phi_k dx_0 + Gamma_k dU + C_k`` by cumulative products.
 
     Parameters
@@ -185,9 +186,13 @@ def solve_qp(
         kwargs.update(options)
     G = ws.G if ws.n_ineq > 0 else None
     h = ws.h if ws.n_ineq > 0 else None
+    P: FloatArray | scipy.sparse.csc_matrix = ws.P
     t0 = time.perf_counter()
+    if solver in _SPARSE_SOLVERS:  # they need CSC; converting here avoids qpsolvers' warning
+        P = scipy.sparse.csc_matrix(ws.P)
+        G = scipy.sparse.csc_matrix(G) if G is not None else None
     try:
-        x = qpsolvers.solve_qp(ws.P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+        x = qpsolvers.solve_qp(P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
     except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
         x = None
     solve_s = time.perf_counter() - t0
