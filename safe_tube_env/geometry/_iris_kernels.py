@@ -265,6 +265,61 @@ def halfplanes_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     return convex_hull(P[:k])
 
 
+@nb.njit(**_JIT)
+def _margin(P: FloatArray, O: FloatArray, u0: float, u1: float) -> tuple[float, float]:
+    """(min_v u^T v over O - max_p u^T p over P, min_v u^T v over O)."""
+    lo = np.inf
+    for v in range(O.shape[0]):
+        lo = min(lo, u0 * O[v, 0] + u1 * O[v, 1])
+    hi = -np.inf
+    for p in range(P.shape[0]):
+        hi = max(hi, u0 * P[p, 0] + u1 * P[p, 1])
+    return lo - hi, lo
+
+
+@nb.njit(**_JIT)
+def separator(P: FloatArray, O: FloatArray) -> tuple[float, float, float, float]:
+    """Line ``u^T x = b`` with P on ``u^T x < b`` and O on ``u^T x >= b`` (b = min over O).
+
+    Candidates: the closest-pair direction (the max-margin direction, but inaccurate when the sets
+    are nearly touching) and every edge normal of both hulls (by the separating-axis theorem one
+    of them separates disjoint convex polygons; they are computed from long edges, so accurately).
+    The margin of each candidate is evaluated on the vertices; the best is returned as
+    (u0, u1, b, margin). margin <= 0 means no candidate separates (the hulls touch or overlap).
+    """
+    best = -np.inf
+    bu0 = 1.0
+    bu1 = 0.0
+    bb = 0.0
+    d, q1, q2 = polygon_closest_pair(P, O)
+    if d > 0.0:
+        u0 = (q2[0] - q1[0]) / d
+        u1 = (q2[1] - q1[1]) / d
+        mg, lo = _margin(P, O, u0, u1)
+        if mg > best:
+            best, bu0, bu1, bb = mg, u0, u1, lo
+    for w in range(2):
+        X = P if w == 0 else O
+        h = X.shape[0]
+        if h < 2:
+            continue
+        ne = h if h >= 3 else 1
+        for i in range(ne):
+            j = (i + 1) % h
+            ex = X[j, 0] - X[i, 0]
+            ey = X[j, 1] - X[i, 1]
+            L = math.sqrt(ex * ex + ey * ey)
+            if L == 0.0:
+                continue
+            for sgn in (1.0, -1.0):
+                u0 = sgn * ey / L
+                u1 = -sgn * ex / L
+                mg, lo = _margin(P, O, u0, u1)
+                if mg > best:
+                    best, bu0, bu1, bb = mg, u0, u1, lo
+    return bu0, bu1, bb, best
+
+
 # ----------------------------------------------------------------------------- 2-D MVIE
 @nb.njit(**_JIT)
 def _mvie_value(z: FloatArray, A: FloatArray, b: FloatArray, m: int, t: float) -> float:
@@ -472,7 +527,7 @@ def mvie_polygon(A: FloatArray, b: FloatArray, gap: float) -> tuple[FloatArray, 
     z0 = _interior_start(A, b, A.shape[0], V, nv)
     if not z0[0] > 0.0:
         return z0, False
-    z, ok, _ = mvie2d(A, b, A.shape[0], z0, gap, 400)
+    z, ok, _ = mvie2d(A, b, A.shape[0], z0, gap, 400, 1.0, 30.0)
     return z, ok
 
 
@@ -567,7 +622,8 @@ def iris_kernel(
         if not active[k]:
             continue
         d, _, _ = polygon_closest_pair(OV[OS[k] : OS[k + 1]], seedpt)
-        if d <= tol:
+        _, _, _, mg = separator(seedpt, OV[OS[k] : OS[k + 1]])
+        if d <= tol or mg <= tol:
             conflicting[k] = True
             return ERR_SEED_IN_OBSTACLE, 0, 0, empty2, empty1, z_out, empty2, conflicting, empty2, 0.0
         dseed = min(dseed, d)
@@ -589,8 +645,8 @@ def iris_kernel(
         for k in range(n_obs):
             if not active[k]:
                 continue
-            d, _, _ = polygon_closest_pair(OV[OS[k] : OS[k + 1]], PH)
-            if d <= tol:
+            _, _, _, mg = separator(PH, OV[OS[k] : OS[k + 1]])
+            if mg <= tol:
                 conflicting[k] = True
                 clash = True
         if clash:
@@ -711,17 +767,10 @@ def iris_kernel(
                         have = False
                         break
             if not have:
-                # move the line: separator through the obstacle's point closest to
-                # conv(seed ∪ kept required points), normal along the closest pair
-                dd, q1, q2 = polygon_closest_pair(PH, Ok)
-                a0 = q2[0] - q1[0]
-                a1 = q2[1] - q1[1]
-                nrm = math.sqrt(a0 * a0 + a1 * a1)
-                a0 /= nrm
-                a1 /= nrm
-                bb = np.inf
-                for v in range(Ok.shape[0]):
-                    bb = min(bb, a0 * Ok[v, 0] + a1 * Ok[v, 1])
+                # move the line: the (near) max-margin separator between the obstacle and
+                # conv(seed ∪ kept required points), shifted to touch the obstacle; its margin is
+                # > tol > 0 by the prefix selection above (same computation, same hull)
+                a0, a1, bb, _ = separator(PH, Ok)
             A[nr, 0] = a0
             A[nr, 1] = a1
             b[nr] = bb
@@ -755,9 +804,11 @@ def iris_kernel(
         z0[2] = 0.98 * C[1, 1]
         z0[3] = d[0]
         z0[4] = d[1]
+        t0 = 1e3  # warm start: the previous ellipse is close to the new optimum
         if not np.isfinite(_mvie_value(z0, A, b, nr, 1.0)):
             z0 = _interior_start(A, b, nr, Vb0, nv)
-        z, ok, _ = mvie2d(A, b, nr, z0, gap, 300)
+            t0 = 1.0
+        z, ok, _ = mvie2d(A, b, nr, z0, gap, 300, t0, 30.0)
         if not ok:
             z = _interior_start(A, b, nr, Vb0, nv)
         if area > best_area:

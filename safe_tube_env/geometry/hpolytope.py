@@ -304,7 +304,8 @@ class HPolytope:
         if len(P) == 0:
             return np.zeros((0, 2))
         norms = np.linalg.norm(A, axis=1)
-        slack_tol = tol * np.maximum(1.0, np.abs(b)) + tol * norms * np.max(np.abs(P))
+        pn = np.linalg.norm(P, axis=1)
+        slack_tol = tol * (1.0 + np.abs(b)[None, :] + norms[None, :] * pn[:, None])
         feas = np.all(P @ A.T <= b + slack_tol, axis=1)
         P = P[feas]
         if len(P) == 0:

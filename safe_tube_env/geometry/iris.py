@@ -65,10 +65,10 @@ class IrisOptions:
     """
 
     max_iterations: int = 100
-    relative_termination: float = 2e-4
+    relative_termination: float = 1e-3
     initial_radius: float = 1e-2
     warm_start: Ellipsoid | None = None
-    mvie_gap: float = 1e-4
+    mvie_gap: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -164,7 +164,7 @@ def iris(
     """
     if not isinstance(domain, HPolytope) or domain.dim != 2:
         raise ValueError("domain must be a 2-D HPolytope")
-    s = np.asarray(seed, dtype=np.float64)
+    s = np.array(seed, dtype=np.float64)  # fresh writable copies: one numba specialization
     if s.shape != (2,):
         raise ValueError(f"seed must have shape (2,), got {s.shape}")
     n_obs = len(obstacles)
@@ -184,7 +184,7 @@ def iris(
     if required_points is None:
         R = np.zeros((0, 2))
     else:
-        R = np.asarray(required_points, dtype=np.float64).reshape(-1, 2)
+        R = np.array(required_points, dtype=np.float64).reshape(-1, 2)
     if not (np.isfinite(RV).all() and np.isfinite(s).all() and np.isfinite(R).all()):
         raise ValueError("obstacles, seed and required_points must be finite")
     ws = options.warm_start
@@ -199,8 +199,8 @@ def iris(
         float(options.relative_termination),
         float(options.initial_radius),
         ws is not None,
-        _NO_C0 if ws is None else np.ascontiguousarray(ws.C),
-        _NO_D0 if ws is None else np.ascontiguousarray(ws.d),
+        _NO_C0 if ws is None else np.array(ws.C),
+        _NO_D0 if ws is None else np.array(ws.d),
         float(options.mvie_gap),
     )
     if status < 0:

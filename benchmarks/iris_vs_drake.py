@@ -1,0 +1,158 @@
+#!/usr/bin/env python3
+"""Our 2-D IRIS against Drake's ``Iris`` on the anchor scenes, measured in one run.
+
+Drake is run through the shared anchor script (``/work/shared/anchors/iris/drake_iris_bench.py``,
+default options, V-polytope obstacles) in a subprocess; ours in this process after a warm-up call
+(JIT). For each scene: median times, their ratio, areas, their ratio, and our guarantees
+(seed / required points contained).
+
+Usage::
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/iris_vs_drake.py [--reps 50] [--scenes DIR]
+
+Writes ``benchmarks/results/iris_vs_drake.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from safe_tube_env.geometry import HPolytope, IrisOptions, iris
+
+ANCHOR = Path(os.environ.get("SAFE_TUBE_ANCHORS", "/work/shared/anchors")) / "iris"
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def run_ours(scene: dict, reps: int, extra_times: list[float] | None = None) -> dict:
+    dom = HPolytope(scene["domain"]["A"], scene["domain"]["b"])
+    obs = [np.asarray(o, dtype=float) for o in scene["obstacles"]]
+    seed = np.asarray(scene["seed"], dtype=float)
+    req = np.asarray(scene.get("required_points", []), dtype=float).reshape(-1, 2)
+    opts = IrisOptions()
+    # warm-up: JIT is compiled by the caller; spin ~0.3 s so that the (virtual) CPU leaves its idle
+    # state -- a 50 x 0.1 ms loop is too short to do that by itself, Drake's 50 x 10 ms loop is not
+    t_end = time.perf_counter() + 0.3
+    while time.perf_counter() < t_end:
+        region = iris(obs, seed, dom, req, opts)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        region = iris(obs, seed, dom, req, opts)
+        times.append(time.perf_counter() - t0)
+    ms = np.array(times + (extra_times or [])) * 1e3
+    return {
+        "raw_times_s": times,
+        "time_ms_median": float(np.median(ms)),
+        "time_ms_p10": float(np.percentile(ms, 10)),
+        "time_ms_p90": float(np.percentile(ms, 90)),
+        "area": region.area,
+        "faces": region.polytope.n_constraints,
+        "iterations": region.iterations,
+        "status": region.status,
+        "ellipse_area": region.ellipse.volume(),
+        "seed_contained": bool(region.polytope.contains(seed)),
+        "required_contained": int(np.sum(region.polytope.contains(req))) if len(req) else 0,
+        "n_required": len(req),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--reps", type=int, default=50)
+    ap.add_argument("--scenes", type=Path, default=ANCHOR / "scenes")
+    args = ap.parse_args()
+    files = sorted(args.scenes.glob("*.json"))
+    scenes = []
+    for f in files:
+        d = json.loads(f.read_text())
+        scenes.extend(d if isinstance(d, list) else [d])
+
+    t0 = time.perf_counter()
+    run_ours(scenes[0], 1)
+    jit_s = time.perf_counter() - t0
+    # ours before and after Drake, pooled, so that a load change during the run hits both sides
+    ours_reps = max(10 * args.reps, 200)
+    before = {sc["name"]: run_ours(sc, ours_reps)["raw_times_s"] for sc in scenes}
+
+    out_drake = RESULTS / "drake_anchor_raw.json"
+    cmd = [sys.executable, str(ANCHOR / "drake_iris_bench.py"), *map(str, files)]
+    cmd += ["--reps", str(args.reps), "--out", str(out_drake)]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+    drake = json.loads(out_drake.read_text())
+    drake_by_name = {r["scene"]: r for r in drake["results"]}
+
+    rows = []
+    for sc in scenes:
+        ours = run_ours(sc, ours_reps, before[sc["name"]])
+        ours.pop("raw_times_s")
+        dr = drake_by_name[sc["name"]]
+        rows.append(
+            {
+                "scene": sc["name"],
+                "n_obstacles": len(sc["obstacles"]),
+                "ours": ours,
+                "drake": dr,
+                "speedup": dr["time_ms_median"] / ours["time_ms_median"],
+                "area_ratio": ours["area"] / dr["area"],
+            }
+        )
+    summary = {
+        "drake_version": drake["drake_version"],
+        "drake_options": drake["options"],
+        "reps": args.reps,
+        "first_call_incl_jit_or_cache_load_s": jit_s,
+        "machine": platform.platform(),
+        "results": rows,
+    }
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "iris_vs_drake.json").write_text(json.dumps(summary, indent=1))
+
+    lines = [
+        "# IRIS: safe_tube_env.geometry.iris vs pydrake Iris",
+        "",
+        f"Drake {drake['drake_version']} (default IrisOptions, VPolytope obstacles), "
+        f"{args.reps} reps per scene for Drake, 2 x {max(10 * args.reps, 200)} for ours (before "
+        "and after the Drake subprocess, pooled, each after a 0.3 s warm-up spin), all measured in "
+        "the same run of "
+        "`benchmarks/iris_vs_drake.py` (OPENBLAS_NUM_THREADS=1, shared 2-core machine: "
+        "absolute times vary 30-50 % between runs).",
+        f"Our first call in this process (JIT compile or numba cache load): {jit_s:.2f} s.",
+        "",
+        "| scene | obstacles | ours median ms (p10-p90) | Drake median ms | speed-up | ours area m² "
+        "| Drake area m² | area ratio | ours iters / Drake iters | status | seed & req. kept |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        o, d = r["ours"], r["drake"]
+        lines.append(
+            f"| {r['scene']} | {r['n_obstacles']} | {o['time_ms_median']:.3f} "
+            f"({o['time_ms_p10']:.3f}-{o['time_ms_p90']:.3f}) | {d['time_ms_median']:.2f} | "
+            f"{r['speedup']:.0f}x | {o['area']:.2f} | {d['area']:.2f} | {r['area_ratio']:.4f} | "
+            f"{o['iterations']} / {d['n_iter']} | {o['status']} | "
+            f"{o['seed_contained']} & {o['required_contained']}/{o['n_required']} "
+            f"(Drake {d['required_contained']}/{d['n_required']}) |"
+        )
+    worst_speed = min(r["speedup"] for r in rows)
+    worst_area = min(r["area_ratio"] for r in rows)
+    lines += [
+        "",
+        f"Worst speed-up {worst_speed:.0f}x (goal >= 50x); worst area ratio {worst_area:.4f} "
+        "(goal >= 0.99).",
+    ]
+    md = "\n".join(lines) + "\n"
+    (RESULTS / "iris_vs_drake.md").write_text(md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
