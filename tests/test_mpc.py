@@ -82,7 +82,8 @@ def test_tightening_equals_vertex_enumeration() -> None:
         glob = verts @ heading_frame(theta[k])  # rows T_k^T v
         margin = (glob[:, :2] @ H.T).max(axis=0)
         np.testing.assert_allclose(cons.margin_Z[k], margin, atol=1e-12)
-    np.testing.assert_allclose(cons.v_bounds, [-verts[:, 2].min(), CFG.v_max - verts[:, 2].max()])
+    # only the upper speed bound is a constraint on the true state (the plant stops at v = 0)
+    np.testing.assert_allclose(cons.v_bounds, [0.0, CFG.v_max - verts[:, 2].max()])
     np.testing.assert_allclose(
         cons.dtheta_bounds, [-CFG.theta_max - verts[:, 3].min(), CFG.theta_max - verts[:, 3].max()]
     )
@@ -373,3 +374,45 @@ def test_solve_validates_shapes_and_needs_w_for_the_tube() -> None:
         NominalMPC(CFG).solve(xr[0], xr[:-1], ur, LOOSE)
     with pytest.raises(ValueError, match="W"):
         TubeMPC(CFG).solve(xr[0], xr, ur, LOOSE, None)
+
+
+def test_nominal_heading_error_mode_widens_the_footprint_range_exactly() -> None:
+    """With ``nominal_heading_error = h`` the nominal heading bound is ±h (untightened) and the
+    footprint is tightened over ``theta_ref ± (h + Z_theta + N_theta)``, checked against the
+    footprint support computed by sampling headings in that range."""
+    from safe_tube_env.control.mpc import footprint_support, tighten_constraints
+
+    h, n_th = 0.05, 0.1
+    cfg = MPCConfig(theta_max=0.3, nominal_heading_error=h, perception_heading_error=n_th)
+    ts = TubeMPC(cfg).tube(10.0, 0.0, W_SMALL)
+    H = np.array([[0.0, 1.0], [1.0, 0.0], [0.6, -0.8]])
+    b = np.array([3.0, 40.0, 30.0])
+    theta = np.full(cfg.horizon + 1, 0.2)
+    steps = np.arange(cfg.horizon + 1)
+    cons = tighten_constraints(H, b, ts.Z_local, theta, cfg, ts.KZ_lo, ts.KZ_hi, steps)
+    np.testing.assert_allclose(cons.dtheta_bounds, [-h, h])
+    z_hi = ts.Z_local.support(np.eye(4)[3])
+    z_lo = ts.Z_local.support(-np.eye(4)[3])
+    ths = np.linspace(0.2 - (h + z_lo + n_th), 0.2 + (h + z_hi + n_th), 4001)
+    L, Wd = cfg.car_length, cfg.car_width
+    corners = np.array([[L / 2, Wd / 2], [L / 2, -Wd / 2], [-L / 2, Wd / 2], [-L / 2, -Wd / 2]])
+    c, s = np.cos(ths), np.sin(ths)
+    gx = corners[None, :, 0] * c[:, None] - corners[None, :, 1] * s[:, None]
+    gy = corners[None, :, 0] * s[:, None] + corners[None, :, 1] * c[:, None]
+    sampled = np.max(gx[..., None] * H[:, 0] + gy[..., None] * H[:, 1], axis=(0, 1))
+    np.testing.assert_allclose(cons.margin_F[0], sampled, atol=1e-5)
+    assert callable(footprint_support)
+    with pytest.raises(ValueError, match="nominal_heading_error"):
+        MPCConfig(theta_max=0.1, nominal_heading_error=0.2)
+
+
+def test_heading_frame_w_gives_the_tube_of_the_unrotated_box() -> None:
+    """``W_frame="heading"``: the tube of a box is independent of the reference heading and
+    equals the global-frame tube at heading 0 (where both frames coincide)."""
+    g = TubeMPC(MPCConfig()).tube(12.0, 0.0, W_SMALL)
+    h1 = TubeMPC(MPCConfig(W_frame="heading")).tube(12.0, 0.0, W_SMALL)
+    h2 = TubeMPC(MPCConfig(W_frame="heading")).tube(12.0, 1.1, W_SMALL)
+    dirs = np.random.default_rng(3).normal(size=(200, 4))
+    np.testing.assert_allclose(h1.Z_local.support(dirs), h2.Z_local.support(dirs), rtol=1e-12)
+    # the global frame adds the heading-quantum inflation, so it is a (slight) superset
+    assert np.all(g.Z_local.support(dirs) >= h1.Z_local.support(dirs) - 1e-12)

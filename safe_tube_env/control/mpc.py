@@ -142,6 +142,14 @@ class MPCConfig:
         heading range of the footprint tightening (``theta_ref_k ± theta_max``), so a large value
         costs lateral room: ``0.2`` rad gives a lateral footprint margin of 1.48 m for a 5 x 2 m
         car (``0.6``: 2.24 m, which no 3.5 m lane accommodates).
+    nominal_heading_error : float or None, default None
+        ``None``: the heading-error bound ``theta_max`` holds for the (perceived) state, so the
+        nominal heading error is tightened by ``Z`` to ``theta_max - h_Z(±e_theta)`` and the
+        footprint heading range is ``theta_ref ± (theta_max + perception_heading_error)``. A
+        value ``h`` (rad, in ``(0, theta_max]``) bounds the *nominal* heading error instead,
+        ``|theta̅_k - theta_ref_k| <= h`` (untightened), and the footprint heading range becomes
+        the exact ``theta_ref ± (h + h_Z(±e_theta) + perception_heading_error)``: at low speed,
+        where the heading tube is wide, this stays feasible and only costs lateral room.
     car_length, car_width : float, default 5.0, 2.0
         Ego footprint, m (the footprint must lie in ``X_c``).
     perception_error : tuple of 2 floats, default (0, 0)
@@ -174,6 +182,12 @@ class MPCConfig:
         ``qpsolvers`` backend: one of ``"daqp"``, ``"proxqp"``, ``"osqp"``, ``"clarabel"``.
     solver_options : tuple of (str, value) pairs, default ()
         Extra backend options.
+    W_frame : {"global", "heading"}, default "global"
+        Frame of the disturbance box passed to :meth:`TubeMPC.solve`: ``"global"`` boxes are on
+        ``[p_x, p_y, v, theta]`` and rotated into the reference heading frame (a rotated box,
+        inflated for the heading quantum); ``"heading"`` boxes are already on
+        ``[longitudinal, lateral, v, theta]`` in the reference heading frame (DESIGN §5), which
+        keeps the asymmetry of the residual (small along the path, larger across it).
     fallback_heading_gain, fallback_lateral_gain : float, default 1.0, 0.3
         Gains of the braking lane-holding law ``delta = k_theta (theta_ref - theta) -
         atan(k_y e_lat / max(v, 1))`` (rad/rad, 1/s).
@@ -190,6 +204,7 @@ class MPCConfig:
     delta_max: float = 0.5
     v_max: float = 30.0
     theta_max: float = 0.2
+    nominal_heading_error: float | None = None
     car_length: float = 5.0
     car_width: float = 2.0
     perception_error: tuple[float, float] = (0.0, 0.0)
@@ -208,6 +223,7 @@ class MPCConfig:
     solver_options: tuple[tuple[str, Any], ...] = ()
     fallback_heading_gain: float = 1.0
     fallback_lateral_gain: float = 0.3
+    W_frame: Literal["global", "heading"] = "global"
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -249,6 +265,11 @@ class MPCConfig:
             raise ValueError(f"delta_max must be in (0, pi/2) rad, got {self.delta_max!r}")
         if not (0.0 < self.theta_max < np.pi):
             raise ValueError(f"theta_max must be in (0, pi) rad, got {self.theta_max!r}")
+        h = self.nominal_heading_error
+        if h is not None and not (0.0 < h <= self.theta_max):
+            raise ValueError(
+                f"nominal_heading_error must be None or in (0, theta_max={self.theta_max}], got {h!r}"
+            )
         if len(self.perception_error) != 2 or any(
             not np.isfinite(p) or p < 0 for p in self.perception_error
         ):
@@ -257,6 +278,8 @@ class MPCConfig:
             )
         if len(self.w_quantum) != 4 or any(not np.isfinite(q) or q <= 0 for q in self.w_quantum):
             raise ValueError(f"w_quantum must be 4 values in (0, inf), got {self.w_quantum!r}")
+        if self.W_frame not in ("global", "heading"):
+            raise ValueError(f'W_frame must be "global" or "heading", got {self.W_frame!r}')
         if self.mrpi_max_order is not None and not self.mrpi_max_order >= 1:
             raise ValueError(f"mrpi_max_order must be None or >= 1, got {self.mrpi_max_order!r}")
         if self.solver not in SOLVERS:
@@ -615,20 +638,28 @@ def tighten_constraints(
         margin_Z = margin_Z + np.abs(D0[..., None] * G[0] + D1[..., None] * G[1]).sum(axis=-1)
     pe = np.asarray(config.perception_error)
     margin_N = np.abs(H) @ pe
-    spread = config.theta_max + config.perception_heading_error
+    gabs = np.abs(G).sum(axis=1) if G.shape[1] else np.zeros(_N_X)
+    if config.nominal_heading_error is None:
+        spread_lo = spread_hi = config.theta_max + config.perception_heading_error
+        dtheta_bounds = np.array(
+            [-config.theta_max + (-c[3] + gabs[3]), config.theta_max - (c[3] + gabs[3])]
+        )
+    else:
+        h = config.nominal_heading_error
+        spread_hi = h + (c[3] + gabs[3]) + config.perception_heading_error
+        spread_lo = h - (c[3] - gabs[3]) + config.perception_heading_error
+        dtheta_bounds = np.array([-h, h])
     margin_F = footprint_support(
         H[None, :, :],
-        (theta_ref - spread)[:, None],
-        (theta_ref + spread)[:, None],
+        (theta_ref - spread_lo)[:, None],
+        (theta_ref + spread_hi)[:, None],
         config.car_length,
         config.car_width,
     )
     b_tight = b[None, :] - margin_Z - margin_N[None, :] - margin_F
-    gabs = np.abs(G).sum(axis=1) if G.shape[1] else np.zeros(_N_X)
-    v_bounds = np.array([0.0 + (-c[2] + gabs[2]), config.v_max - (c[2] + gabs[2])])
-    dtheta_bounds = np.array(
-        [-config.theta_max + (-c[3] + gabs[3]), config.theta_max - (c[3] + gabs[3])]
-    )
+    # The lower speed bound is a model-validity bound, not a safety constraint (the plant never
+    # reverses: it stops at v = 0), so only the upper bound is tightened by Z.
+    v_bounds = np.array([0.0, config.v_max - (c[2] + gabs[2])])
     return TightenedConstraints(
         steps=steps,
         H=H,
@@ -714,7 +745,7 @@ class _LTVMPC:
         wq = np.asarray(cfg.w_quantum)
         ilo = np.floor(lo / wq).astype(np.int64)
         ihi = np.ceil(hi / wq).astype(np.int64)
-        ith = round(float(theta_ref) / cfg.heading_quantum)
+        ith = round(float(theta_ref) / cfg.heading_quantum) if cfg.W_frame == "global" else 0
         key = (round(lqr.speed / cfg.speed_quantum), ith, tuple(ilo), tuple(ihi))
         hit = self._tube_cache.get(key)
         if hit is not None:
@@ -722,12 +753,12 @@ class _LTVMPC:
             return hit
         lo_q, hi_q = ilo * wq, ihi * wq
         th_q = ith * cfg.heading_quantum
-        T = heading_frame(th_q)
+        T = heading_frame(th_q) if cfg.W_frame == "global" else np.eye(_N_X)
         center = T @ (0.5 * (lo_q + hi_q))
         Gw = T @ np.diag(0.5 * (hi_q - lo_q))
         Gw = Gw[:, np.abs(Gw).sum(axis=0) > 0.0]
         rho = float(np.hypot(*np.maximum(np.abs(lo_q[:2]), np.abs(hi_q[:2]))))
-        infl = 2.0 * np.sin(0.25 * cfg.heading_quantum) * rho
+        infl = 2.0 * np.sin(0.25 * cfg.heading_quantum) * rho if cfg.W_frame == "global" else 0.0
         if infl > 0.0:
             Gw = np.hstack([Gw, infl * np.eye(_N_X)[:, :2]])
         W_loc = Zonotope(center, Gw)
@@ -777,7 +808,7 @@ class _LTVMPC:
         X_c : HPolytope
             Convex free region on ``(p_x, p_y)`` (IRIS); the car's footprint must stay inside.
         W : DisturbanceBound, (lo, hi) tuple or Zonotope, optional
-            Global-frame one-step disturbance set (required by :class:`TubeMPC`, ignored by
+            One-step disturbance set, in the frame set by ``config.W_frame`` (required by :class:`TubeMPC`, ignored by
             :class:`NominalMPC`); a Zonotope is replaced by its bounding box.
         u_target : array_like, shape (2,), optional
             Policy-target mode: minimize ``target_weight ||u - u_target||²`` (normalized inputs)

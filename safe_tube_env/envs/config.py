@@ -56,7 +56,7 @@ class NoiseConfig:
 
     perception: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     control: tuple[float, float] = (0.0, 0.0)
-    perception_rate: float | None = 0.1
+    perception_rate: float | None = 0.02
     wheelbase: float | None = None
     accel_gain: float = 1.0
     steer_gain: float = 1.0

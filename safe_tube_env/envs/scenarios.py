@@ -16,7 +16,13 @@ from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.envs.config import SCENARIOS
 from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 
-__all__ = ["RoadSpec", "ScenarioSpec", "TrafficCar", "build_scenario"]
+__all__ = ["SHOULDER", "RoadSpec", "ScenarioSpec", "TrafficCar", "build_scenario"]
+
+SHOULDER = 1.0
+"""Paved shoulder beyond the outer lane markings of every scenario road, m (drivable; leaving it
+is off-road). A 2 m car in a 4 m lane keeps 1 m to each marking; with paper-level perception
+error (0.2 m, 0.1 rad) a certified controller needs about 1.8 m from its lane centre to the edge
+of the drivable area, which the shoulder provides on the outer lanes."""
 
 
 @dataclass(frozen=True)
@@ -106,7 +112,7 @@ def _start_on(ref: ReferenceLine, s: float, speed: float) -> tuple[float, float,
 
 def _overtake(rng: np.random.Generator) -> ScenarioSpec:
     ref = ReferenceLine([Segment(700.0)])
-    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=30.0)
+    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=30.0, shoulder=SHOULDER)
     j = rng.uniform(-1.0, 1.0, size=6)
     cars = (
         TrafficCar("main", 0, 30.0 + 3.0 * j[0], 8.0, target_speed=8.0, is_target=True),
@@ -134,9 +140,15 @@ def _arrival_time(distance: float, v_ref: float, wheelbase: float, dt: float) ->
 def _intersection(rng: np.random.Generator) -> ScenarioSpec:
     x_c = 50.0
     ref = ReferenceLine([Segment(250.0)], start=(0.0, 0.0, 0.0))
-    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=30.0)
+    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=30.0, shoulder=SHOULDER)
     cross_ref = ReferenceLine([Segment(200.0)], start=(x_c, -100.0, np.pi / 2))
-    cross = Road(cross_ref, lane_offsets=(0.0, -4.0), lane_width=4.0, speed_limit=15.0)
+    cross = Road(
+        cross_ref,
+        lane_offsets=(0.0, -4.0),
+        lane_width=4.0,
+        speed_limit=15.0,
+        shoulder=SHOULDER,
+    )
     t_arr = _arrival_time(x_c, 25.0, 2.7, 0.05) + rng.uniform(-0.2, 0.2)
     s_cross = 100.0 - 5.0 * t_arr  # reaches the ego lane centre (y = 0) when the ego does
     cars = (TrafficCar("cross", 0, s_cross, 5.0, kind="constant", is_target=True),)
@@ -154,7 +166,7 @@ def _curve(rng: np.random.Generator, radius: float = 90.0, sign: float = 1.0) ->
     ref = ReferenceLine(
         [Segment(40.0), Segment(radius * 2.0 * np.pi / 3.0, sign / radius), Segment(150.0)]
     )
-    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=25.0)
+    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=25.0, shoulder=SHOULDER)
     j = rng.uniform(-1.0, 1.0, size=2)
     cars = (
         TrafficCar("main", 0, 10.0 + 0.5 * j[0], 6.0, target_speed=6.0, is_target=True),
@@ -193,7 +205,7 @@ def _random(rng: np.random.Generator) -> ScenarioSpec:
         ref = ReferenceLine([Segment(600.0)])
     n_lanes = int(rng.integers(2, 4))
     offsets = tuple(4.0 * i for i in range(n_lanes))
-    road = Road(ref, lane_offsets=offsets, lane_width=4.0, speed_limit=30.0)
+    road = Road(ref, lane_offsets=offsets, lane_width=4.0, speed_limit=30.0, shoulder=SHOULDER)
     cars_list: list[TrafficCar] = []
     occupied: list[tuple[int, float]] = []
     for _ in range(int(rng.integers(1, 6))):

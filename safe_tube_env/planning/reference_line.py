@@ -255,28 +255,34 @@ class Road:
         Width of every lane, m.
     speed_limit : float
         Legal speed, m/s.
+    shoulder : float
+        Width of the paved shoulder beyond each outer lane edge, m: the drivable area (and the
+        off-road test) extends that far past the outer lane markings (default 0).
     """
 
     reference: ReferenceLine
     lane_offsets: tuple[float, ...] = (0.0,)
     lane_width: float = 4.0
     speed_limit: float = 30.0
+    shoulder: float = 0.0
 
     def __post_init__(self) -> None:
         if self.lane_width <= 0.0 or not np.isfinite(self.lane_width):
             raise ValueError(f"lane_width must be positive, got {self.lane_width!r}")
+        if self.shoulder < 0.0 or not np.isfinite(self.shoulder):
+            raise ValueError(f"shoulder must be a finite width >= 0 m, got {self.shoulder!r}")
         if not self.lane_offsets:
             raise ValueError("a road needs at least one lane")
 
     @property
     def d_min(self) -> float:
         """Right edge of the drivable area, as a Frenet offset, m."""
-        return min(self.lane_offsets) - 0.5 * self.lane_width
+        return min(self.lane_offsets) - 0.5 * self.lane_width - self.shoulder
 
     @property
     def d_max(self) -> float:
         """Left edge of the drivable area, as a Frenet offset, m."""
-        return max(self.lane_offsets) + 0.5 * self.lane_width
+        return max(self.lane_offsets) + 0.5 * self.lane_width + self.shoulder
 
     def is_on_road(self, corners: ArrayLike) -> NDArray[np.bool_]:
         """Whether every corner of each footprint lies inside the drivable band.

@@ -1,0 +1,13 @@
+"""The safety shield: ``TubeMPCShield`` (a Gymnasium wrapper) over the pure ``SafetyFilter``."""
+
+from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig, Trajectory
+from safe_tube_env.wrappers.shield import TubeMPCShield, draw_certificate
+
+__all__ = [
+    "FilterResult",
+    "SafetyFilter",
+    "ShieldConfig",
+    "TubeMPCShield",
+    "Trajectory",
+    "draw_certificate",
+]

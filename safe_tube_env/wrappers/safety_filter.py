@@ -1,0 +1,694 @@
+"""The safety filter: prediction → Frenet plan → IRIS → GP bound W → tube MPC → safe action.
+
+This is the pure core (no gymnasium) behind :class:`~safe_tube_env.wrappers.TubeMPCShield` and
+the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (DESIGN §2):
+
+1. the GP update with the residual of the last transition (perceived states, applied input), and
+   the disturbance box ``W = mu ± c sigma`` at the current state (or a fixed oracle box);
+2. the two-stage prediction of the other cars (sound reachable boxes for 0.5 s, particles after);
+3. the Frenet plan (re-planned every ``replan_every`` steps), the reference of the MPC and of
+   IRIS's required points;
+4. IRIS: a convex obstacle-free polygon around the perceived ego position; its obstacles are the
+   predicted occupancy over the MPC horizon and the off-road area;
+5. the tube MPC (or the nominal MPC), whose objective is the distance of the *applied* input
+   ``ubar_0 + K (x - xbar_0)`` to the policy's command (plus a small tracking term), or pure plan
+   tracking when there is no policy (the full-stack agents);
+6. **safety beyond the horizon** (model-predictive shielding, DESIGN §5): the candidate is
+   accepted only if a braking-in-lane backup started from the nominal next state ``xbar_1`` stays
+   clear of the predicted occupancy over the planning horizon, with the tube and perception
+   margins. Otherwise the filter tracks the last verified backup (which starts where the last
+   accepted step was headed), re-verified against the new prediction.
+
+The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
+commands, never the true state.
+
+Obstacles behind the ego in its lane and moving its way are left out of the backup check: a
+braking car is not at fault for a rear-end collision (the responsibility convention of RSS);
+they stay in the prediction used by the planner and by IRIS.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from safe_tube_env.control.mpc import MPCConfig, MPCSolution, NominalMPC, TubeMPC, inputs_from_states
+from safe_tube_env.dynamics import KinematicBicycle
+from safe_tube_env.geometry import HPolytope, IrisOptions, iris
+from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, state_residual
+from safe_tube_env.perception import Perception
+from safe_tube_env.planning import FrenetPlanner, Plan, PlannerConfig
+from safe_tube_env.planning.frenet import cartesian_to_frenet
+from safe_tube_env.planning.frenet_planner import emergency_stop_plan
+from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["FilterResult", "SafetyFilter", "ShieldConfig", "Trajectory"]
+
+_STATUSES = ("ok", "fallback", "infeasible")
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Configuration of the safety filter.
+
+    Parameters
+    ----------
+    robust : bool
+        Tube MPC with the GP-learned (or oracle) W; ``False`` gives the nominal filter (Z = {0}).
+    sensor_accuracy : tuple of 4 floats
+        The localization/perception specification of the car, halfwidths on
+        ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). It sets the perception-error set N that
+        tightens the position constraints, and the initial uncertainty box of the prediction. A
+        real car knows this from its sensor datasheet; it is not read from the environment.
+    mpc : MPCConfig or None
+        MPC parameters; ``None`` builds them from the env's actuator limits and nominal wheelbase.
+    planner : PlannerConfig
+        Frenet planner parameters.
+    prediction : PredictionConfig or None
+        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``.
+    gp : GPConfig
+        Disturbance GP parameters.
+    iris : IrisOptions
+        IRIS options.
+    oracle_W : tuple of 4 floats or None
+        EVALUATION ONLY: a fixed symmetric box (halfwidths) of the one-step residual of the
+        perceived state (the true bound, computed from the env's noise model), used instead of
+        the GP.
+    replan_every : int
+        Frenet re-planning period in control steps.
+    n_required_points : int
+        Number of reference points (at the MPC's 0.05 s grid, from ``t = dt``) that IRIS keeps
+        inside the region.
+    iris_range : float
+        Half-size of the square IRIS domain around the ego, m.
+    backup_check : bool
+        Verify a braking backup from the candidate's next state (model-predictive shielding).
+    correction_penalty : float
+        Weight of the shield's correction ``|u_applied - u_policy|²`` (normalized) subtracted
+        from the reward by the wrapper (0: off).
+    """
+
+    robust: bool = True
+    sensor_accuracy: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.1)
+    mpc: MPCConfig | None = None
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    prediction: PredictionConfig | None = None
+    gp: GPConfig = field(default_factory=GPConfig)
+    iris: IrisOptions = field(default_factory=IrisOptions)
+    oracle_W: tuple[float, float, float, float] | None = None
+    replan_every: int = 2
+    n_required_points: int = 3
+    iris_range: float = 50.0
+    backup_check: bool = True
+    correction_penalty: float = 0.0
+
+    def __post_init__(self) -> None:
+        acc = np.asarray(self.sensor_accuracy, dtype=float)
+        if acc.shape != (4,) or not np.all(np.isfinite(acc)) or np.any(acc < 0):
+            raise ValueError(
+                f"sensor_accuracy must be 4 finite halfwidths >= 0, got {self.sensor_accuracy!r}"
+            )
+        if self.oracle_W is not None:
+            w = np.asarray(self.oracle_W, dtype=float)
+            if w.shape != (4,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(f"oracle_W must be 4 finite halfwidths >= 0, got {self.oracle_W!r}")
+        if int(self.replan_every) != self.replan_every or self.replan_every < 1:
+            raise ValueError(f"replan_every must be a positive integer, got {self.replan_every!r}")
+        if self.n_required_points < 0:
+            raise ValueError(f"n_required_points must be >= 0, got {self.n_required_points!r}")
+        if not np.isfinite(self.iris_range) or self.iris_range <= 0:
+            raise ValueError(f"iris_range must be positive, got {self.iris_range!r}")
+        if not np.isfinite(self.correction_penalty) or self.correction_penalty < 0:
+            raise ValueError(f"correction_penalty must be >= 0, got {self.correction_penalty!r}")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A state trajectory on a uniform time grid, with absolute start time.
+
+    Parameters
+    ----------
+    t0 : float
+        Absolute time of the first sample, s.
+    dt : float
+        Sample spacing, s.
+    states : ndarray, shape (n, 4)
+        ``[p_x, p_y, v, theta]`` samples (heading unwrapped along the trajectory).
+    """
+
+    t0: float
+    dt: float
+    states: FloatArray
+
+    def sample(self, t: ArrayLike) -> FloatArray:
+        """States at absolute times ``t`` (linear interpolation, held at both ends), (..., 4)."""
+        tau = (np.asarray(t, dtype=float) - self.t0) / self.dt
+        grid = np.arange(len(self.states), dtype=float)
+        return np.stack(
+            [np.interp(tau, grid, self.states[:, j]) for j in range(4)], axis=-1
+        )
+
+    @property
+    def t_end(self) -> float:
+        """Absolute time of the last sample, s."""
+        return self.t0 + self.dt * (len(self.states) - 1)
+
+
+@dataclass
+class FilterResult:
+    """What one filter step decided.
+
+    Attributes
+    ----------
+    u : ndarray, shape (2,)
+        Physical command ``[a, delta]`` to apply (finite, inside the actuator limits).
+    u_policy : ndarray, shape (2,) or None
+        The policy's physical command (``None`` in plan-tracking mode or for an invalid action).
+    status : {"ok", "fallback", "infeasible"}
+        ``ok``: the candidate (policy or plan tracking) was verified and applied;
+        ``fallback``: the candidate was refused and the verified backup is tracked (or the MPC
+        fell back to its shifted plan); ``infeasible``: no verified option was left and the
+        emergency braking action is applied.
+    reason : str
+        Why the step is not ``ok`` (empty when it is).
+    invalid_action : bool
+        The policy's action was NaN, infinite or out of range and was replaced.
+    timings : dict
+        Seconds per component: ``gp``, ``prediction``, ``planning``, ``iris``, ``z``,
+        ``qp_assembly``, ``qp_solve``, ``backup``, ``total``.
+    mpc : MPCSolution or None
+    plan : Plan or None
+        The current Frenet plan.
+    backup : Trajectory or None
+        The committed (verified) backup after this step.
+    iris_A, iris_b : ndarray
+        The IRIS region ``{p : A p <= b}`` (H-rep), m.
+    occupancy : Occupancy or None
+    W : DisturbanceBound or None
+        Disturbance box used (global frame).
+    """
+
+    u: FloatArray
+    u_policy: FloatArray | None
+    status: str
+    reason: str = ""
+    invalid_action: bool = False
+    timings: dict[str, float] = field(default_factory=dict)
+    mpc: MPCSolution | None = None
+    plan: Plan | None = None
+    backup: Trajectory | None = None
+    iris_A: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    iris_b: FloatArray = field(default_factory=lambda: np.zeros(0))
+    occupancy: Occupancy | None = None
+    W: DisturbanceBound | None = None
+
+    def certificate(self) -> dict[str, Any]:
+        """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""
+        cert: dict[str, Any] = {"iris_A": self.iris_A, "iris_b": self.iris_b}
+        if self.mpc is not None:
+            cert["Z_center"] = self.mpc.Z.center
+            cert["Z_generators"] = self.mpc.Z.generators
+            cert["xbar"] = self.mpc.xbar
+            cert["ubar"] = self.mpc.ubar
+        if self.W is not None:
+            cert["W_lo"] = self.W.lo
+            cert["W_hi"] = self.W.hi
+        return cert
+
+
+def _unwrap_to(theta: FloatArray, near: float) -> FloatArray:
+    """Shift a heading sequence by a multiple of 2 pi so that its first entry is near ``near``."""
+    shift = 2.0 * np.pi * np.round((near - theta[0]) / (2.0 * np.pi))
+    return theta + shift
+
+
+class SafetyFilter:
+    """Projects a command into the robust safe set of the tube MPC (module docstring).
+
+    Parameters
+    ----------
+    config : ShieldConfig
+    dt : float
+        Control period, s.
+    wheelbase : float
+        The controllers' nominal wheelbase, m.
+    u_low, u_high : array_like, shape (2,)
+        Actuator limits ``[a_min, -delta_max]``, ``[a_max, delta_max]`` (physical).
+    """
+
+    def __init__(
+        self,
+        config: ShieldConfig,
+        dt: float,
+        wheelbase: float,
+        u_low: ArrayLike,
+        u_high: ArrayLike,
+    ) -> None:
+        self.config = config
+        self.dt = float(dt)
+        self.model = KinematicBicycle(wheelbase)
+        self.u_low = np.asarray(u_low, dtype=float)
+        self.u_high = np.asarray(u_high, dtype=float)
+        if config.mpc is None:
+            mpc_cfg = MPCConfig(
+                dt=self.dt,
+                wheelbase=float(wheelbase),
+                a_min=float(self.u_low[0]),
+                a_max=float(self.u_high[0]),
+                delta_max=float(self.u_high[1]),
+                perception_error=tuple(config.sensor_accuracy[:2]),
+                perception_heading_error=float(config.sensor_accuracy[3]),
+                W_frame="heading",
+                v_floor=8.0,
+                nominal_heading_error=0.05,
+            )
+        else:
+            mpc_cfg = config.mpc
+        self.mpc_config = mpc_cfg
+        self.prediction_config = (
+            config.prediction
+            if config.prediction is not None
+            else PredictionConfig(state_uncertainty=config.sensor_accuracy)
+        )
+        self._mpc: TubeMPC | NominalMPC | None = None
+        self._planner: FrenetPlanner | None = None
+        self._gp: DisturbanceGP | None = None
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the episode: GP window, warm starts, plans and the committed backup."""
+        self._prev_x: FloatArray | None = None
+        self._prev_u: FloatArray | None = None
+        self._prev_theta_ref = 0.0
+        self._plan: Plan | None = None
+        self._plan_time = -np.inf
+        self._backup: Trajectory | None = None
+        self._step = 0
+        self._a_brake = 0.9 * float(self.u_low[0])
+        if self._mpc is not None:
+            self._mpc.reset()
+        if self._gp is not None:
+            self._gp.reset()
+
+    def _lazy(self) -> tuple[TubeMPC | NominalMPC, FrenetPlanner, DisturbanceGP]:
+        """Solver state is built on first use, in the process that uses it."""
+        if self._mpc is None:
+            cls = TubeMPC if self.config.robust else NominalMPC
+            self._mpc = cls(self.mpc_config)
+        if self._planner is None:
+            self._planner = FrenetPlanner(self.config.planner)
+        if self._gp is None:
+            self._gp = DisturbanceGP(self.config.gp)
+        return self._mpc, self._planner, self._gp
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_mpc"] = None  # solver objects are rebuilt lazily in the receiving process
+        state["_planner"] = None
+        return state
+
+    @property
+    def gp(self) -> DisturbanceGP:
+        """The disturbance GP (built on first use)."""
+        return self._lazy()[2]
+
+    # --------------------------------------------------------------- helpers
+    def _disturbance(self, x: FloatArray, gp: DisturbanceGP) -> DisturbanceBound:
+        if self.config.oracle_W is not None:
+            h = np.asarray(self.config.oracle_W, dtype=float)
+            return DisturbanceBound(-h, h)
+        return gp.bound(x)
+
+    def _to_w_frame(self, r: FloatArray) -> FloatArray:
+        """Express a residual in the MPC's W frame (heading frame of the last reference)."""
+        if self.mpc_config.W_frame == "global":
+            return r
+        c, s = np.cos(self._prev_theta_ref), np.sin(self._prev_theta_ref)
+        return np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1], r[2], r[3]])
+
+    def _frenet(self, perception: Perception, x: FloatArray, a: float = 0.0) -> Any:
+        return cartesian_to_frenet(
+            perception.road.reference, x[0], x[1], x[3], max(float(x[2]), 0.0), a, 0.0
+        )
+
+    def _reference(self, traj_t: FloatArray, traj_x: FloatArray, x: FloatArray) -> FloatArray:
+        """Resample a trajectory (relative times ``traj_t``) at the MPC grid 0, dt, ..., N dt.
+
+        The reference heading is made kinematically reachable: it starts at the perceived
+        heading and turns toward the trajectory's heading by at most the yaw step the bicycle can
+        make, ``v_k dt tan(0.8 delta_max) / L``. At speed this changes nothing; near standstill a
+        Frenet plan's heading (``atan(d_dot / s_dot)``) is not a motion the car can follow.
+        """
+        N = self.mpc_config.horizon
+        tk = self.dt * np.arange(N + 1)
+        th_plan = _unwrap_to(np.unwrap(traj_x[:, 3]), float(x[3]))
+        cols = [np.interp(tk, traj_t, traj_x[:, j]) for j in range(3)]
+        th_target = np.interp(tk, traj_t, th_plan)
+        max_turn = (
+            np.maximum(cols[2], 0.0)
+            * self.dt
+            * np.tan(0.8 * float(self.u_high[1]))
+            / self.model.wheelbase
+        )
+        th = np.empty(N + 1)
+        th[0] = float(x[3])
+        for k in range(1, N + 1):
+            step = th_target[k] - th[k - 1]
+            th[k] = th[k - 1] + float(np.clip(step, -max_turn[k - 1], max_turn[k - 1]))
+        cols.append(th)
+        return np.stack(cols, axis=-1)
+
+    def _margin(self, sol: MPCSolution | None) -> float:
+        """Radius added to the ego footprint in the backup check: tube position extent + N."""
+        r = float(np.hypot(*self.config.sensor_accuracy[:2]))
+        if sol is not None and self.config.robust:
+            lo, hi = sol.Z.box_hull()
+            r += float(np.max(np.maximum(np.abs(lo[:2]), np.abs(hi[:2]))))
+        return r
+
+    def _backup_occupancy(self, perception: Perception, occ: Occupancy) -> Occupancy:
+        """Occupancy for the backup check: obstacles behind in the ego lane dropped, shifted.
+
+        The backup starts at ``xbar_1`` (``t = dt``); its sample ``j`` at ``dt + j dt_p`` lies in
+        the occupancy interval ``[j dt_p, (j + 1) dt_p]`` when ``dt <= dt_p``, i.e. in step
+        ``j + 1`` (index ``j``), while the planner checks its sample ``k`` against index
+        ``k - 1``; the polygons are therefore shifted by one step (the last one is repeated).
+        """
+        x = perception.ego
+        keep = []
+        c, s = np.cos(x[3]), np.sin(x[3])
+        for i, ob in enumerate(perception.obstacles):
+            rel = ob.state[:2] - x[:2]
+            fwd = c * rel[0] + s * rel[1]
+            lat = -s * rel[0] + c * rel[1]
+            same_way = np.cos(ob.state[3] - x[3]) > np.cos(np.pi / 4)
+            behind = fwd < -0.5 * (perception.ego_length + ob.length)
+            if not (behind and same_way and abs(lat) < 0.75 * perception.road.lane_width):
+                keep.append(i)
+        sub = occ.select(keep)
+        poly = sub.polygons
+        if poly.shape[0] > 1:
+            poly = np.concatenate((poly[1:], poly[-1:]), axis=0)
+        return Occupancy(
+            polygons=poly,
+            times=sub.times,
+            dt=sub.dt,
+            short_term_steps=max(0, sub.short_term_steps - 1),
+            owner=sub.owner,
+        )
+
+    def _verify_backup(
+        self,
+        perception: Perception,
+        x_start: FloatArray,
+        occ_backup: Occupancy,
+        margin: float,
+    ) -> tuple[bool, Plan]:
+        """Braking-in-lane backup from ``x_start``, checked against the shifted occupancy.
+
+        The backup brakes at :meth:`_backup_deceleration`, which the (tube) MPC can track.
+        """
+        cfg_p = replace(self.config.planner, a_min=self._a_brake)
+        v = max(float(x_start[2]), 0.0)
+        length = perception.ego_length + 2.0 * margin + v * cfg_p.dt  # swept over one step
+        width = perception.ego_width + 2.0 * margin
+        plan = emergency_stop_plan(
+            self._frenet(perception, x_start),
+            perception.road,
+            cfg_p,
+            occupancy=occ_backup,
+            ego_length=length,
+            ego_width=width,
+        )
+        return bool(plan.feasible), plan
+
+    def _iris_region(
+        self, perception: Perception, occ: Occupancy, required: FloatArray
+    ) -> tuple[HPolytope, str]:
+        x = perception.ego
+        N = self.mpc_config.horizon
+        obstacles = list(occ.union(0.0, N * self.dt))
+        s_ego, _ = perception.road.reference.to_frenet(x[:2])
+        obstacles += perception.road.offroad_polygons(
+            float(s_ego) - 20.0, float(s_ego) + self.config.iris_range, ds=8.0, depth=10.0
+        )
+        R = self.config.iris_range
+        domain = HPolytope.from_box(x[:2] - R, x[:2] + R)
+        region = iris(obstacles, x[:2], domain, required_points=required, options=self.config.iris)
+        return region.polytope, region.status
+
+    # ------------------------------------------------------------------ main
+    def project(self, perception: Perception, u_policy: ArrayLike | None = None) -> FilterResult:
+        """One filter step.
+
+        Parameters
+        ----------
+        perception : Perception
+            What the car perceives now.
+        u_policy : array_like, shape (2,), or None
+            The policy's physical command ``[a, delta]``; ``None`` tracks the Frenet plan (the
+            full-stack agents). A non-finite or out-of-limits command is replaced by the plan
+            tracking command and flagged.
+
+        Returns
+        -------
+        FilterResult
+        """
+        t_start = time.perf_counter()
+        mpc, planner, gp = self._lazy()
+        timings: dict[str, float] = {}
+        x = np.asarray(perception.ego, dtype=float).copy()
+        invalid = False
+        target: FloatArray | None = None
+        if u_policy is not None:
+            up = np.asarray(u_policy, dtype=float).reshape(-1)
+            tol = 1e-9
+            if (
+                up.shape != (2,)
+                or not np.all(np.isfinite(up))
+                or np.any(up < self.u_low - tol)
+                or np.any(up > self.u_high + tol)
+            ):
+                invalid = True
+            else:
+                target = up
+
+        # 1. GP: learn from the last transition, then bound W here
+        t0 = time.perf_counter()
+        if self._prev_x is not None and self._prev_u is not None and self.config.oracle_W is None:
+            r = state_residual(x, self.model.step(self._prev_x, self._prev_u, self.dt))
+            gp.update(self._prev_x, self._to_w_frame(r))
+        W = self._disturbance(x, gp)
+        timings["gp"] = time.perf_counter() - t0
+
+        # 2. prediction over the planning horizon
+        t0 = time.perf_counter()
+        cfg_p = self.config.planner
+        occ = predict(perception.obstacles, cfg_p.horizon, cfg_p.dt, self.prediction_config)
+        timings["prediction"] = time.perf_counter() - t0
+
+        # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted)
+        t0 = time.perf_counter()
+        margin_plan = self._margin(None)
+        if self._plan is None or self._step % self.config.replan_every == 0:
+            self._plan = planner.plan(
+                self._frenet(perception, x),
+                occ,
+                perception.road,
+                ego_length=perception.ego_length + 2.0 * margin_plan,
+                ego_width=perception.ego_width + 2.0 * margin_plan,
+                reference_speed=perception.reference_speed,
+            )
+            self._plan_time = perception.time
+        plan = self._plan
+        timings["planning"] = time.perf_counter() - t0
+        plan_t = plan.t + (self._plan_time - perception.time)
+        plan_x = plan.states()
+
+        # reference for the MPC: the plan, or the committed backup when tracking it
+        x_ref = self._reference(plan_t, plan_x, x)
+
+        # 4. IRIS around the perceived ego, required points from the reference
+        t0 = time.perf_counter()
+        k_req = min(self.config.n_required_points, self.mpc_config.horizon)
+        required = x_ref[1 : 1 + k_req, :2]
+        try:
+            X_c, iris_status = self._iris_region(perception, occ, required)
+        except ValueError as err:  # seed in an obstacle: no certificate can be built
+            timings["iris"] = time.perf_counter() - t0
+            return self._emergency(perception, x, target, invalid, timings, t_start, occ, W,
+                                   reason=f"iris: {err}")
+        timings["iris"] = time.perf_counter() - t0
+
+        # 5. the (tube) MPC candidate
+        sol = self._solve(mpc, x, x_ref, X_c, W, target)
+        self._add_mpc_timings(timings, sol)
+        status, reason = sol.status, "" if sol.status == "ok" else f"mpc: {sol.status}"
+
+        # 6. safety beyond the horizon: verify a braking backup from xbar_1
+        t0 = time.perf_counter()
+        if sol.status == "ok":
+            self._update_brake(sol)
+        occ_b = self._backup_occupancy(perception, occ)
+        chosen = sol
+        if self.config.backup_check:
+            margin = self._margin(sol)
+            ok = False
+            if sol.status == "ok":
+                ok, bplan = self._verify_backup(perception, sol.xbar[1], occ_b, margin)
+                if ok:
+                    self._backup = Trajectory(
+                        perception.time + self.dt, cfg_p.dt, bplan.states()
+                    )
+            if not ok:
+                chosen, status, reason = self._track_backup(
+                    perception, mpc, x, X_c, W, occ_b, margin, sol
+                )
+        timings["backup"] = time.perf_counter() - t0
+
+        u = np.clip(chosen.u, self.u_low, self.u_high)
+        if not np.all(np.isfinite(u)):
+            return self._emergency(perception, x, target, invalid, timings, t_start, occ, W,
+                                   reason="non-finite MPC input")
+        self._commit(x, u, float(x_ref[0, 3]))
+        timings["total"] = time.perf_counter() - t_start
+        return FilterResult(
+            u=u,
+            u_policy=target,
+            status=status,
+            reason=reason if status != "ok" else ("iris: " + iris_status if iris_status != "ok" else ""),
+            invalid_action=invalid,
+            timings=timings,
+            mpc=chosen,
+            plan=plan,
+            backup=self._backup,
+            iris_A=X_c.A,
+            iris_b=X_c.b,
+            occupancy=occ,
+            W=W if self.config.robust else None,
+        )
+
+    # ------------------------------------------------------------ internals
+    def _solve(
+        self,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        x_ref: FloatArray,
+        X_c: HPolytope,
+        W: DisturbanceBound,
+        target: FloatArray | None,
+    ) -> MPCSolution:
+        u_ref = inputs_from_states(x_ref, self.dt, self.model.wheelbase)
+        u_ref = np.clip(u_ref, self.u_low, self.u_high)
+        return mpc.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
+
+    @staticmethod
+    def _add_mpc_timings(timings: dict[str, float], sol: MPCSolution) -> None:
+        for key, name in (("z_s", "z"), ("assembly_s", "qp_assembly"), ("solve_s", "qp_solve")):
+            timings[name] = timings.get(name, 0.0) + float(sol.timings.get(key, 0.0))
+
+    def _track_backup(
+        self,
+        perception: Perception,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        X_c: HPolytope,
+        W: DisturbanceBound,
+        occ_b: Occupancy,
+        margin: float,
+        candidate: MPCSolution,
+    ) -> tuple[MPCSolution, str, str]:
+        """Refuse the candidate and track the committed backup (re-verified), or brake."""
+        now = perception.time
+        backup = self._backup
+        verified = False
+        if backup is not None and backup.t_end > now:
+            t_rel = np.arange(0.0, backup.t_end - now + 1e-9, self.config.planner.dt)
+            states = backup.sample(now + t_rel)
+            # re-verify the remainder against the new prediction
+            verified, _ = self._verify_backup(perception, states[min(1, len(states) - 1)], occ_b,
+                                              margin)
+        if not verified:
+            # a fresh braking plan from the current perceived state, best effort
+            fresh = emergency_stop_plan(
+                self._frenet(perception, x),
+                perception.road,
+                replace(self.config.planner, a_min=self._a_brake),
+            )
+            states = fresh.states()
+            t_rel = fresh.t
+            backup = Trajectory(now, self.config.planner.dt, states)
+        assert backup is not None
+        x_ref = self._reference(t_rel, states, x)
+        sol = self._solve(mpc, x, x_ref, X_c, W, None)
+        if sol.status != "ok":
+            # the MPC's own fallback would replay the refused candidate's plan: brake instead
+            sol = replace(sol, u=self._braking_input(perception, x), status="infeasible")
+            verified = False
+        self._backup = Trajectory(now + self.dt, self.config.planner.dt,
+                                  backup.sample(now + self.dt + self.config.planner.dt
+                                                * np.arange(len(states))))
+        if not verified:
+            return sol, "infeasible", "no verified backup: braking in lane (best effort)"
+        return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
+
+    def _update_brake(self, sol: MPCSolution) -> None:
+        """Deceleration of the backups: 90 % of what the MPC can command with its tube.
+
+        The robust MPC's input bound is ``U ⊖ K Z``; a backup braking harder than its tightened
+        ``a_min`` could not be tracked. The nominal filter uses 90 % of ``a_min``.
+        """
+        a_min = float(self.u_low[0])
+        if self.config.robust and sol.constraints is not None:
+            a_min = min(float(sol.constraints.u_lo[0]), -0.5)
+        self._a_brake = 0.9 * a_min
+
+    def _braking_input(self, perception: Perception, x: FloatArray) -> FloatArray:
+        """Maximum braking with a lane-holding steering law (the last resort), physical (2,)."""
+        road = perception.road
+        s, d = road.reference.to_frenet(x[:2])
+        _, _, th_ref, kappa = road.reference.evaluate(s)
+        offsets = np.asarray(road.lane_offsets)
+        d_lane = offsets[np.argmin(np.abs(offsets - d))]
+        err = float(np.angle(np.exp(1j * (x[3] - th_ref))))
+        delta = np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane)
+        return np.clip(np.array([self.u_low[0], delta]), self.u_low, self.u_high)
+
+    def _commit(self, x: FloatArray, u: FloatArray, theta_ref: float | None = None) -> None:
+        self._prev_theta_ref = float(x[3]) if theta_ref is None else float(theta_ref)
+        self._prev_x = x
+        self._prev_u = u
+        self._step += 1
+
+    def _emergency(
+        self,
+        perception: Perception,
+        x: FloatArray,
+        target: FloatArray | None,
+        invalid: bool,
+        timings: dict[str, float],
+        t_start: float,
+        occ: Occupancy,
+        W: DisturbanceBound,
+        reason: str,
+    ) -> FilterResult:
+        """Maximum braking with a lane-holding steering law (the last resort)."""
+        u = self._braking_input(perception, x)
+        self._commit(x, u)
+        timings["total"] = time.perf_counter() - t_start
+        return FilterResult(
+            u=u, u_policy=target, status="infeasible", reason=reason, invalid_action=invalid,
+            timings=timings, plan=self._plan, backup=self._backup, occupancy=occ, W=W,
+        )
+
+
+def replace_config(config: ShieldConfig, **changes: Any) -> ShieldConfig:
+    """A copy of ``config`` with fields replaced (validated)."""
+    return replace(config, **changes)
