@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint bench-throughput clean
+.PHONY: demo scripted-demo test test-slow lint bench-throughput clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,11 +13,20 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[rl,dev]"
 	touch $(STAMP)
 
+# The main job: a short nominal-vs-tube benchmark (3 scenarios x 3 controllers x 3 seeds),
+# prints the table and writes the figures to benchmarks/results/nominal_vs_tube/.
 demo: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(PY) benchmarks/nominal_vs_tube.py --episodes 3 --workers 2 \
+		--max-steps 300 --out benchmarks/results/nominal_vs_tube
+
+scripted-demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(PY) benchmarks/demo.py
 
 test: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check safe_tube_env tests benchmarks

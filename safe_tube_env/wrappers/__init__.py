@@ -1,13 +1,18 @@
 """The safety shield: ``TubeMPCShield`` (a Gymnasium wrapper) over the pure ``SafetyFilter``."""
 
-from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig, Trajectory
+from safe_tube_env.wrappers.safety_filter import (
+    FilterResult,
+    SafetyFilter,
+    ShieldConfig,
+    Trajectory,
+)
 from safe_tube_env.wrappers.shield import TubeMPCShield, draw_certificate
 
 __all__ = [
     "FilterResult",
     "SafetyFilter",
     "ShieldConfig",
-    "TubeMPCShield",
     "Trajectory",
+    "TubeMPCShield",
     "draw_certificate",
 ]

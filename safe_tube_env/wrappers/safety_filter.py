@@ -22,9 +22,10 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
 The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
 commands, never the true state.
 
-Obstacles behind the ego in its lane and moving its way are left out of the backup check: a
-braking car is not at fault for a rear-end collision (the responsibility convention of RSS);
-they stay in the prediction used by the planner and by IRIS.
+Obstacles entirely behind the ego and moving its way (in any lane) are left out of the backup
+check: a car braking in its lane is not at fault when a follower runs into it or cuts into its
+lane from behind (the responsibility convention of RSS); they stay in the prediction used by the
+planner and by IRIS. Cars alongside or ahead, and oncoming or crossing cars, are always checked.
 """
 
 from __future__ import annotations
@@ -36,7 +37,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.control.mpc import MPCConfig, MPCSolution, NominalMPC, TubeMPC, inputs_from_states
+from safe_tube_env.control.mpc import (
+    MPCConfig,
+    MPCSolution,
+    NominalMPC,
+    TubeMPC,
+    inputs_from_states,
+)
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope, IrisOptions, iris
 from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, state_residual
@@ -51,6 +58,17 @@ FloatArray = NDArray[np.float64]
 __all__ = ["FilterResult", "SafetyFilter", "ShieldConfig", "Trajectory"]
 
 _STATUSES = ("ok", "fallback", "infeasible")
+
+_GP_DEFAULTS: dict[str, Any] = {
+    # heading-frame residual [lon, lat, v, theta] per 0.05 s step: the prior box is the car's
+    # specification (odometry/actuator) until 20 transitions are in the window
+    "prior_halfwidth": (0.03, 0.05, 0.05, 0.006),
+    "noise_var_bounds": (1e-8, 10.0),
+    # the perceived residual is time-correlated (slowly drifting perception bias), so the
+    # c-sigma box alone under-covers; the online conformal quantile restores the coverage
+    "calibration": "conformal",
+    "calibration_level": 0.99,
+}
 
 
 @dataclass(frozen=True)
@@ -76,10 +94,14 @@ class ShieldConfig:
         Disturbance GP parameters.
     iris : IrisOptions
         IRIS options.
-    oracle_W : tuple of 4 floats or None
-        EVALUATION ONLY: a fixed symmetric box (halfwidths) of the one-step residual of the
-        perceived state (the true bound, computed from the env's noise model), used instead of
-        the GP.
+    oracle_W : tuple or None
+        EVALUATION ONLY: a fixed bound of the one-step residual of the perceived state (the
+        true bound, computed from the env's noise model), used instead of the GP, in the MPC's
+        W frame. Either 4 symmetric halfwidths, or a speed-banded table: rows
+        ``(v_hi, h_1, h_2, h_3, h_4)`` sorted by ``v_hi``, row ``j`` bounding the residual for
+        true speeds in ``[v_hi_{j-1}, v_hi_j]`` (``v_hi_{-1} = 0``); the filter takes the
+        componentwise maximum of the rows whose band meets ``[v̂ - 1, v̂ + 1]`` m/s (``v̂`` the
+        perceived speed, within 0.2 m/s of the truth at paper noise; the last row beyond).
     replan_every : int
         Frenet re-planning period in control steps.
     n_required_points : int
@@ -99,9 +121,9 @@ class ShieldConfig:
     mpc: MPCConfig | None = None
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     prediction: PredictionConfig | None = None
-    gp: GPConfig = field(default_factory=GPConfig)
+    gp: GPConfig = field(default_factory=lambda: GPConfig(**_GP_DEFAULTS))
     iris: IrisOptions = field(default_factory=IrisOptions)
-    oracle_W: tuple[float, float, float, float] | None = None
+    oracle_W: tuple[float, ...] | tuple[tuple[float, ...], ...] | None = None
     replan_every: int = 2
     n_required_points: int = 3
     iris_range: float = 50.0
@@ -116,8 +138,14 @@ class ShieldConfig:
             )
         if self.oracle_W is not None:
             w = np.asarray(self.oracle_W, dtype=float)
-            if w.shape != (4,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-                raise ValueError(f"oracle_W must be 4 finite halfwidths >= 0, got {self.oracle_W!r}")
+            table = w.ndim == 2 and w.shape[1] == 5 and w.shape[0] >= 1
+            if not (w.shape == (4,) or table) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(
+                    "oracle_W must be 4 finite halfwidths >= 0 or rows (v_hi, h1, h2, h3, h4), "
+                    f"got {self.oracle_W!r}"
+                )
+            if table and np.any(np.diff(w[:, 0]) <= 0):
+                raise ValueError("oracle_W table rows must be sorted by strictly increasing v_hi")
         if int(self.replan_every) != self.replan_every or self.replan_every < 1:
             raise ValueError(f"replan_every must be a positive integer, got {self.replan_every!r}")
         if self.n_required_points < 0:
@@ -150,9 +178,7 @@ class Trajectory:
         """States at absolute times ``t`` (linear interpolation, held at both ends), (..., 4)."""
         tau = (np.asarray(t, dtype=float) - self.t0) / self.dt
         grid = np.arange(len(self.states), dtype=float)
-        return np.stack(
-            [np.interp(tau, grid, self.states[:, j]) for j in range(4)], axis=-1
-        )
+        return np.stack([np.interp(tau, grid, self.states[:, j]) for j in range(4)], axis=-1)
 
     @property
     def t_end(self) -> float:
@@ -191,7 +217,10 @@ class FilterResult:
         The IRIS region ``{p : A p <= b}`` (H-rep), m.
     occupancy : Occupancy or None
     W : DisturbanceBound or None
-        Disturbance box used (global frame).
+        Disturbance box used (in the MPC's ``W_frame``, by default the reference heading frame
+        ``[lon, lat, v, theta]``).
+    x_ref : ndarray, shape (N + 1, 4) or None
+        The reference the applied MPC solution tracked (its ``x_ref[0, 3]`` is the frame of W).
     """
 
     u: FloatArray
@@ -207,6 +236,7 @@ class FilterResult:
     iris_b: FloatArray = field(default_factory=lambda: np.zeros(0))
     occupancy: Occupancy | None = None
     W: DisturbanceBound | None = None
+    x_ref: FloatArray | None = None
 
     def certificate(self) -> dict[str, Any]:
         """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""
@@ -262,7 +292,7 @@ class SafetyFilter:
                 a_min=float(self.u_low[0]),
                 a_max=float(self.u_high[0]),
                 delta_max=float(self.u_high[1]),
-                perception_error=tuple(config.sensor_accuracy[:2]),
+                perception_error=(config.sensor_accuracy[0], config.sensor_accuracy[1]),
                 perception_heading_error=float(config.sensor_accuracy[3]),
                 W_frame="heading",
                 v_floor=8.0,
@@ -292,6 +322,7 @@ class SafetyFilter:
         self._backup: Trajectory | None = None
         self._step = 0
         self._a_brake = 0.9 * float(self.u_low[0])
+        self._last_x_ref: FloatArray | None = None
         if self._mpc is not None:
             self._mpc.reset()
         if self._gp is not None:
@@ -323,6 +354,13 @@ class SafetyFilter:
     def _disturbance(self, x: FloatArray, gp: DisturbanceGP) -> DisturbanceBound:
         if self.config.oracle_W is not None:
             h = np.asarray(self.config.oracle_W, dtype=float)
+            if h.ndim == 2:
+                v_hi = h[:, 0]
+                v_lo = np.concatenate(([0.0], v_hi[:-1]))
+                v = float(x[2])
+                meet = (v_lo <= v + 1.0) & (v_hi >= v - 1.0)
+                meet[-1] |= v - 1.0 > v_hi[-1]
+                h = h[meet, 1:].max(axis=0)
             return DisturbanceBound(-h, h)
         return gp.bound(x)
 
@@ -387,10 +425,9 @@ class SafetyFilter:
         for i, ob in enumerate(perception.obstacles):
             rel = ob.state[:2] - x[:2]
             fwd = c * rel[0] + s * rel[1]
-            lat = -s * rel[0] + c * rel[1]
             same_way = np.cos(ob.state[3] - x[3]) > np.cos(np.pi / 4)
             behind = fwd < -0.5 * (perception.ego_length + ob.length)
-            if not (behind and same_way and abs(lat) < 0.75 * perception.road.lane_width):
+            if not (behind and same_way):
                 keep.append(i)
         sub = occ.select(keep)
         poly = sub.polygons
@@ -483,8 +520,11 @@ class SafetyFilter:
         # 1. GP: learn from the last transition, then bound W here
         t0 = time.perf_counter()
         if self._prev_x is not None and self._prev_u is not None and self.config.oracle_W is None:
-            r = state_residual(x, self.model.step(self._prev_x, self._prev_u, self.dt))
-            gp.update(self._prev_x, self._to_w_frame(r))
+            pred = self.model.step(self._prev_x, self._prev_u, self.dt)
+            # crawling transitions (perceived speed < 0.5 m/s or a prediction clamped at the
+            # stop) are perception error and stop clamp, not a disturbance of the motion
+            if pred[2] > 0.0 and self._prev_x[2] >= 0.5:
+                gp.update(self._prev_x, self._to_w_frame(state_residual(x, pred)))
         W = self._disturbance(x, gp)
         timings["gp"] = time.perf_counter() - t0
 
@@ -498,8 +538,9 @@ class SafetyFilter:
         t0 = time.perf_counter()
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
+            a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
             self._plan = planner.plan(
-                self._frenet(perception, x),
+                self._frenet(perception, x, a_now),
                 occ,
                 perception.road,
                 ego_length=perception.ego_length + 2.0 * margin_plan,
@@ -523,14 +564,16 @@ class SafetyFilter:
             X_c, iris_status = self._iris_region(perception, occ, required)
         except ValueError as err:  # seed in an obstacle: no certificate can be built
             timings["iris"] = time.perf_counter() - t0
-            return self._emergency(perception, x, target, invalid, timings, t_start, occ, W,
-                                   reason=f"iris: {err}")
+            return self._emergency(
+                perception, x, target, invalid, timings, t_start, occ, W, reason=f"iris: {err}"
+            )
         timings["iris"] = time.perf_counter() - t0
 
         # 5. the (tube) MPC candidate
         sol = self._solve(mpc, x, x_ref, X_c, W, target)
         self._add_mpc_timings(timings, sol)
-        status, reason = sol.status, "" if sol.status == "ok" else f"mpc: {sol.status}"
+        status: str = sol.status
+        reason = "" if sol.status == "ok" else f"mpc: {sol.status}"
 
         # 6. safety beyond the horizon: verify a braking backup from xbar_1
         t0 = time.perf_counter()
@@ -544,9 +587,7 @@ class SafetyFilter:
             if sol.status == "ok":
                 ok, bplan = self._verify_backup(perception, sol.xbar[1], occ_b, margin)
                 if ok:
-                    self._backup = Trajectory(
-                        perception.time + self.dt, cfg_p.dt, bplan.states()
-                    )
+                    self._backup = Trajectory(perception.time + self.dt, cfg_p.dt, bplan.states())
             if not ok:
                 chosen, status, reason = self._track_backup(
                     perception, mpc, x, X_c, W, occ_b, margin, sol
@@ -555,15 +596,26 @@ class SafetyFilter:
 
         u = np.clip(chosen.u, self.u_low, self.u_high)
         if not np.all(np.isfinite(u)):
-            return self._emergency(perception, x, target, invalid, timings, t_start, occ, W,
-                                   reason="non-finite MPC input")
+            return self._emergency(
+                perception,
+                x,
+                target,
+                invalid,
+                timings,
+                t_start,
+                occ,
+                W,
+                reason="non-finite MPC input",
+            )
         self._commit(x, u, float(x_ref[0, 3]))
         timings["total"] = time.perf_counter() - t_start
         return FilterResult(
             u=u,
             u_policy=target,
             status=status,
-            reason=reason if status != "ok" else ("iris: " + iris_status if iris_status != "ok" else ""),
+            reason=reason
+            if status != "ok"
+            else ("iris: " + iris_status if iris_status != "ok" else ""),
             invalid_action=invalid,
             timings=timings,
             mpc=chosen,
@@ -573,6 +625,7 @@ class SafetyFilter:
             iris_b=X_c.b,
             occupancy=occ,
             W=W if self.config.robust else None,
+            x_ref=self._last_x_ref,
         )
 
     # ------------------------------------------------------------ internals
@@ -585,6 +638,7 @@ class SafetyFilter:
         W: DisturbanceBound,
         target: FloatArray | None,
     ) -> MPCSolution:
+        self._last_x_ref = x_ref
         u_ref = inputs_from_states(x_ref, self.dt, self.model.wheelbase)
         u_ref = np.clip(u_ref, self.u_low, self.u_high)
         return mpc.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
@@ -613,8 +667,9 @@ class SafetyFilter:
             t_rel = np.arange(0.0, backup.t_end - now + 1e-9, self.config.planner.dt)
             states = backup.sample(now + t_rel)
             # re-verify the remainder against the new prediction
-            verified, _ = self._verify_backup(perception, states[min(1, len(states) - 1)], occ_b,
-                                              margin)
+            verified, _ = self._verify_backup(
+                perception, states[min(1, len(states) - 1)], occ_b, margin
+            )
         if not verified:
             # a fresh braking plan from the current perceived state, best effort
             fresh = emergency_stop_plan(
@@ -632,9 +687,11 @@ class SafetyFilter:
             # the MPC's own fallback would replay the refused candidate's plan: brake instead
             sol = replace(sol, u=self._braking_input(perception, x), status="infeasible")
             verified = False
-        self._backup = Trajectory(now + self.dt, self.config.planner.dt,
-                                  backup.sample(now + self.dt + self.config.planner.dt
-                                                * np.arange(len(states))))
+        self._backup = Trajectory(
+            now + self.dt,
+            self.config.planner.dt,
+            backup.sample(now + self.dt + self.config.planner.dt * np.arange(len(states))),
+        )
         if not verified:
             return sol, "infeasible", "no verified backup: braking in lane (best effort)"
         return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
@@ -684,8 +741,16 @@ class SafetyFilter:
         self._commit(x, u)
         timings["total"] = time.perf_counter() - t_start
         return FilterResult(
-            u=u, u_policy=target, status="infeasible", reason=reason, invalid_action=invalid,
-            timings=timings, plan=self._plan, backup=self._backup, occupancy=occ, W=W,
+            u=u,
+            u_policy=target,
+            status="infeasible",
+            reason=reason,
+            invalid_action=invalid,
+            timings=timings,
+            plan=self._plan,
+            backup=self._backup,
+            occupancy=occ,
+            W=W,
         )
 
 

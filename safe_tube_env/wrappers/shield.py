@@ -19,7 +19,6 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import NDArray
 
 from safe_tube_env.envs.rendering import Overlay
 from safe_tube_env.geometry import HPolytope
@@ -119,8 +118,10 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
         if self._perception is None:
             raise RuntimeError("call reset() before step()")
         act = np.asarray(action, dtype=float).reshape(-1)
-        valid = act.shape == (2,) and bool(np.all(np.isfinite(act))) and bool(
-            np.all(np.abs(act) <= 1.0 + 1e-6)
+        valid = (
+            act.shape == (2,)
+            and bool(np.all(np.isfinite(act)))
+            and bool(np.all(np.abs(act) <= 1.0 + 1e-6))
         )
         u_policy = self.action_scale.to_physical(act) if valid else None
         result = self.filter.project(self._perception, u_policy)
@@ -161,4 +162,3 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-

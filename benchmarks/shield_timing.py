@@ -1,0 +1,148 @@
+"""Time per component of one shield step, and the QP time of every solver backend.
+
+Runs ``TubeMPCShield`` (tube, GP-learned W) around a scripted, mildly aggressive policy (full
+throttle with a slow steering sine) on the three paper scenarios and reports the median and p99
+of each component (prediction, planning, IRIS, GP, Z, QP assembly, QP solve, backup check) and of
+the whole step. Every MPC problem the shield solved is recorded and re-solved, in the same run,
+with each qpsolvers backend (DAQP, proxsuite cold start, OSQP, Clarabel) through a fresh MPC of
+the same configuration: the QP solve time per backend on the same problems and the agreement of
+the applied input with DAQP's.
+
+Usage::
+
+    python benchmarks/shield_timing.py [--steps 300] [--seeds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+
+import safe_tube_env  # noqa: F401
+from safe_tube_env.control.mpc import MPCConfig, TubeMPC
+from safe_tube_env.wrappers import TubeMPCShield
+from safe_tube_env.wrappers import safety_filter as sf
+
+COMPONENTS = (
+    "prediction",
+    "planning",
+    "iris",
+    "gp",
+    "z",
+    "qp_assembly",
+    "qp_solve",
+    "backup",
+    "total",
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/shield_timing.md"))
+    args = ap.parse_args()
+
+    problems: list[tuple[Any, ...]] = []
+    orig = sf.SafetyFilter._solve
+
+    def recording(self: Any, mpc: Any, x: Any, x_ref: Any, X_c: Any, W: Any, target: Any) -> Any:
+        problems.append((self.mpc_config, x.copy(), x_ref.copy(), X_c, W, target))
+        return orig(self, mpc, x, x_ref, X_c, W, target)
+
+    sf.SafetyFilter._solve = recording  # type: ignore[method-assign]
+    times: dict[str, list[float]] = {k: [] for k in COMPONENTS}
+    statuses: dict[str, int] = {}
+    for scen in ("overtake", "intersection", "curve"):
+        for seed in range(args.seeds):
+            env = TubeMPCShield(gym.make("SafeTube-v0", scenario=scen, noise="paper"))
+            env.reset(seed=seed)
+            for k in range(args.steps):
+                a = np.array([1.0, 0.3 * np.sin(0.05 * k)], dtype=np.float32)
+                _, _, term, trunc, info = env.step(a)
+                sh = info["shield"]
+                statuses[sh["status"]] = statuses.get(sh["status"], 0) + 1
+                for c in COMPONENTS:
+                    times[c].append(1e3 * float(sh["timings"].get(c, 0.0)))
+                if term or trunc:
+                    break
+    sf.SafetyFilter._solve = orig  # type: ignore[method-assign]
+
+    lines = [
+        "# Shield step timing (tube MPC, GP-learned W, paper noise)",
+        "",
+        f"{len(times['total'])} shield steps over overtake/intersection/curve "
+        f"x {args.seeds} seeds; "
+        f"statuses {statuses}. OPENBLAS_NUM_THREADS=1, 2-core machine (other jobs may run).",
+        "",
+        "| component | median ms | p99 ms | mean ms |",
+        "|---|---:|---:|---:|",
+    ]
+    for c in COMPONENTS:
+        v = np.asarray(times[c])
+        lines.append(f"| {c} | {np.median(v):.3f} | {np.percentile(v, 99):.3f} | {v.mean():.3f} |")
+    tot = np.asarray(times["total"])
+    lines += [
+        "",
+        f"Goal: total median <= 2 ms and p99 <= 5 ms. Measured: median {np.median(tot):.2f} ms, "
+        f"p99 {np.percentile(tot, 99):.2f} ms.",
+        "",
+    ]
+
+    # --- every backend on the same recorded problems
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(problems), size=min(400, len(problems)), replace=False)
+    from safe_tube_env.control.mpc import inputs_from_states
+
+    solvers = ("daqp", "proxqp", "osqp", "clarabel")
+    res: dict[str, dict[str, Any]] = {s: {"t": [], "u": [], "ok": 0} for s in solvers}
+    for s in solvers:
+        mpcs: dict[Any, TubeMPC] = {}
+        for i in idx:
+            cfg, x, x_ref, X_c, W, target = problems[i]
+            mcfg = MPCConfig(**{**cfg.__dict__, "solver": s})
+            m = mpcs.setdefault(id(cfg), TubeMPC(mcfg))
+            m.reset()
+            u_ref = inputs_from_states(x_ref, mcfg.dt, mcfg.wheelbase)
+            u_ref = np.clip(u_ref, mcfg.u_lo, mcfg.u_hi)
+            sol = m.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
+            res[s]["t"].append(1e3 * sol.timings.get("solve_s", np.nan))
+            res[s]["u"].append(sol.u if sol.status == "ok" else None)
+            res[s]["ok"] += sol.status == "ok"
+    lines += [
+        f"## QP solve time per backend, the same {len(idx)} recorded shield QPs",
+        "",
+        "| backend | solved | median ms | p99 ms "
+        "| max abs diff of applied u vs DAQP (both solved) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for s in solvers:
+        t = np.asarray(res[s]["t"])
+        diffs = [
+            float(np.max(np.abs(a - b)))
+            for a, b in zip(res[s]["u"], res["daqp"]["u"], strict=True)
+            if a is not None and b is not None
+        ]
+        lines.append(
+            f"| {s} | {res[s]['ok']}/{len(idx)} | {np.median(t):.3f} "
+            f"| {np.percentile(t, 99):.3f} | "
+            f"{(max(diffs) if diffs else float('nan')):.2e} |"
+        )
+    text = "\n".join(lines) + "\n"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    t0 = time.perf_counter()
+    main()
+    print(f"wall {time.perf_counter() - t0:.0f} s")

@@ -1,0 +1,98 @@
+"""The ``safe-tube`` command line.
+
+::
+
+    safe-tube demo [--scenario intersection] [--controller tube] [--noise paper] [--video out.gif]
+    safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+__all__ = ["main"]
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import safe_tube_env  # noqa: F401
+    from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+    from safe_tube_env.wrappers import draw_certificate
+
+    mode = "rgb_array" if args.video else None
+    env = gym.make("SafeTube-v0", scenario=args.scenario, noise=args.noise, render_mode=mode)
+    agent = TubeMPCAgent(env) if args.controller == "tube" else NominalMPCAgent(env)
+    obs, info = env.reset(seed=args.seed)
+    frames: list[Any] = []
+    min_gap, collision = float("inf"), False
+    speeds = []
+    bar = tqdm(range(args.steps), desc=f"{args.scenario} / {args.controller} MPC", unit="step")
+    for k in bar:
+        action, _ = agent.predict(obs)
+        assert agent.last_result is not None
+        if mode is not None:
+            base: Any = env.unwrapped
+            draw_certificate(base.overlay, agent.last_result)
+        obs, _, term, trunc, info = env.step(action)
+        min_gap = min(min_gap, float(info["min_gap"]))
+        collision |= bool(info["collision"])
+        speeds.append(float(info["true_state"][2]))
+        bar.set_postfix(
+            v=f"{speeds[-1]:.1f}", gap=f"{min_gap:.1f}", status=agent.last_result.status
+        )
+        if mode is not None and k % 3 == 0:
+            frames.append(env.render())
+        if term or trunc:
+            break
+    env.close()
+    print(
+        f"{args.scenario}, {args.controller} MPC, noise {args.noise}, seed {args.seed}: "
+        f"collision={collision}, min gap {min_gap:.2f} m, "
+        f"mean speed {sum(speeds) / len(speeds):.2f} m/s"
+    )
+    if args.video and frames:
+        from PIL import Image
+
+        imgs = [Image.fromarray(f) for f in frames]
+        imgs[0].save(args.video, save_all=True, append_images=imgs[1:], duration=150, loop=0)
+        print(f"wrote {args.video}")
+    return 1 if collision else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``safe-tube`` console script."""
+    from safe_tube_env.envs.config import SCENARIOS
+
+    ap = argparse.ArgumentParser(prog="safe-tube", description="Safe planning and control demos")
+    sub = ap.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="drive one episode with the nominal or tube MPC")
+    d.add_argument("--scenario", default="intersection", choices=SCENARIOS)
+    d.add_argument("--controller", default="tube", choices=("nominal", "tube"))
+    d.add_argument("--noise", default="paper", choices=("none", "paper", "strong", "extreme"))
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--steps", type=int, default=400)
+    d.add_argument("--video", type=Path, default=None, help="write an animated GIF here")
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    nvt = bsub.add_parser("nominal-vs-tube", help="nominal vs tube MPC on the paper's scenarios")
+    nvt.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see --help)")
+    args, extra = ap.parse_known_args(argv)
+    if args.command == "demo":
+        if extra:
+            ap.error(f"unrecognized arguments: {' '.join(extra)}")
+        return _demo(args)
+    from safe_tube_env.evaluation import main as nvt_main
+
+    return nvt_main(list(args.rest) + extra)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

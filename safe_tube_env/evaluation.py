@@ -1,0 +1,546 @@
+"""Nominal MPC vs tube MPC (GP-learned W, oracle W) on the paper's scenarios (the benchmark core).
+
+Every (scenario, noise preset, controller, seed) episode is run with the full stack (prediction,
+Frenet plan, IRIS, GP, MPC) and appended to ``<out>/episodes.jsonl`` as soon as it finishes, so a
+rerun resumes where it stopped. Episodes run in parallel processes with a progress bar. At the end
+the script prints a Markdown table per scenario x noise x controller (collision rate with its 95 %
+Wilson interval, gaps, speed, fallback steps, tube containment, W coverage, loop time) and writes
+it to ``<out>/results.md``; with ``--figures`` it also draws, in the paper's style, a trajectory
+plot per scenario (perceived ego purple, true ego blue, target red, IRIS regions green), the
+perceived and actual distance to the target in the intersection with the 3.5 m safe distance, the
+velocity profiles, and (``--gif``) one animated episode per scenario with the shield's overlays.
+
+Usage::
+
+    python benchmarks/nominal_vs_tube.py --episodes 3 --workers 2 --out benchmarks/results/nvt
+    safe-tube bench nominal-vs-tube --episodes 3 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+SCENARIOS = ("overtake", "intersection", "curve")
+CONTROLLERS = ("nominal", "tube", "tube-oracle")
+NOISES = ("paper", "strong")
+
+
+# ----------------------------------------------------------------------------- statistics
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion ``k / n`` (``(0, 1)`` for n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ----------------------------------------------------------------------------- one episode
+def oracle_heading_frame_table(
+    env: Any, v_max: float | None = None, v_step: float = 2.5, frame_tilt: float = 0.25
+) -> tuple[tuple[float, ...], ...]:
+    """EVALUATION ONLY: the true bound of the perceived residual, heading frame, speed-banded.
+
+    Same decomposition as :func:`safe_tube_env.envs.safe_tube_env.oracle_residual_bound` (plant
+    mismatch, perception-error sensitivity and the change of the error), but the position part
+    ``R(theta) D`` is expressed in the frame of the MPC's reference heading, which lies within
+    ``frame_tilt`` rad of the perceived heading ``theta + n_theta``: the longitudinal and
+    lateral halfwidths are the maxima of ``|R(phi - n_theta) D|`` componentwise over
+    ``phi in [-frame_tilt, frame_tilt]`` (the rotation of ``D`` by ``-n_theta`` is exact, the
+    tilt is sampled on 9 angles and the maxima inflated by 2 %). Row ``j`` bounds the residual
+    for true speeds in the band ``[v_hi_{j-1}, v_hi_j]`` (``v_hi_{-1} = 0``). The speed residual
+    of transitions whose nominal prediction stops at ``v = 0`` (braking while standing) is left
+    out: the filter does not learn from them either (a standing car's perceived speed is its
+    perception error, not a disturbance of the motion).
+
+    Returns
+    -------
+    tuple of rows ``(v_hi, h_lon, h_lat, h_v, h_theta)`` (m/s, m, m, m/s, rad per step)
+    """
+    from safe_tube_env.dynamics import KinematicBicycle
+
+    base = env.unwrapped
+    noise, config = base.oracle_noise(), base.config
+    dt, act = config.dt, config.action
+    model = KinematicBicycle(config.wheelbase)
+    plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
+    bound = np.asarray(noise.perception, dtype=float)
+    rate = noise.perception_rate
+    change = 2.0 * bound if rate is None else rate * bound
+    vm = float(base.reference_speed + 3.0 if v_max is None else v_max)
+    a = np.unique(np.concatenate((np.linspace(act.a_min, act.a_max, 13), [0.0])))
+    de = np.linspace(-act.delta_max, act.delta_max, 15)
+    w1 = np.array([-1.0, 0.0, 1.0])
+    nv = np.linspace(-bound[2], bound[2], 5)
+    nth = np.linspace(-bound[3], bound[3], 5)
+    A, DE, WA, WD, NV, NTH = (
+        g.reshape(-1) for g in np.meshgrid(a, de, w1, w1, nv, nth, indexing="ij")
+    )
+    u_nom = np.stack((A, DE), axis=-1)
+    u_true = np.stack(
+        (
+            noise.accel_gain * A + WA * noise.control[0],
+            noise.steer_gain * DE + WD * noise.control[1],
+        ),
+        axis=-1,
+    )
+    zeros = np.zeros_like(A)
+    tilts = np.linspace(-frame_tilt, frame_tilt, 9)
+    rows = []
+    worst = np.zeros(4)
+    v_edges = np.arange(v_step, vm + v_step, v_step)
+    v_lo = 0.0
+    for v_hi in v_edges:
+        worst = np.zeros(4)
+        for v in np.linspace(v_lo, v_hi, 9):
+            x_true = np.stack((zeros, zeros, np.full_like(A, v), zeros), axis=-1)
+            x_perc = np.stack((zeros, zeros, v + NV, NTH), axis=-1)
+            xp = plant.step(x_true, u_true, dt)
+            f = model.step(x_perc, u_nom, dt)
+            D = xp[:, :2] - f[:, :2]  # true-frame (heading 0) position residual
+            for phi in tilts:
+                ang = -(NTH + phi)  # into the frame of heading n_theta + phi
+                c, s = np.cos(ang), np.sin(ang)
+                lon = np.abs(c * D[:, 0] - s * D[:, 1])
+                lat = np.abs(s * D[:, 0] + c * D[:, 1])
+                worst[0] = max(worst[0], float(lon.max()))
+                worst[1] = max(worst[1], float(lat.max()))
+            # transitions whose nominal prediction is clamped at standstill (braking while
+            # stopped) are not learned from and not bounded: see SafetyFilter (standstill)
+            moving = (v + NV >= 0.5) & (f[:, 2] > 0.0)
+            dv = np.abs(xp[moving, 2] - f[moving, 2] + NV[moving])
+            worst[2] = max(worst[2], float(dv.max(initial=0.0)))
+            worst[3] = max(worst[3], float(np.abs(xp[:, 3] - f[:, 3] + NTH).max()))
+        h = 1.02 * worst + change + 1e-12
+        rows.append((float(v_hi), *(float(q) for q in h)))
+        v_lo = float(v_hi)
+    return tuple(rows)
+
+
+def _target_xy(base: Any) -> np.ndarray | None:
+    """EVALUATION ONLY: the true position of the scenario's target car (None if there is none)."""
+    traffic = base._traffic  # evaluation reads the simulator's truth
+    idx = [i for i, c in enumerate(traffic.cars) if c.spec.is_target]
+    if not idx:
+        return None
+    return np.asarray(traffic.states()[idx[0], :2], dtype=float)
+
+
+def run_episode(job: dict[str, Any]) -> dict[str, Any]:
+    """Run one episode and return its record (JSON-serializable)."""
+    import gymnasium as gym
+
+    import safe_tube_env  # noqa: F401  (registers the envs)
+    from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+    from safe_tube_env.control.mpc import error_in_tube
+    from safe_tube_env.dynamics import KinematicBicycle
+    from safe_tube_env.wrappers import ShieldConfig
+
+    scenario, noise, controller, seed = (
+        job["scenario"],
+        job["noise"],
+        job["controller"],
+        job["seed"],
+    )
+    record_traj = bool(job.get("trajectory", False))
+    env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
+    base: Any = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    if controller == "nominal":
+        agent: Any = NominalMPCAgent(env)
+    elif controller == "tube":
+        agent = TubeMPCAgent(env)
+    elif controller == "tube-oracle":
+        agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
+    else:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    model = KinematicBicycle(float(base.config.wheelbase))
+    t0 = time.perf_counter()
+    n_steps = 0
+    collision = offroad = False
+    min_gap = float("inf")
+    speeds: list[float] = []
+    fallback = infeasible = 0
+    contained = checked = 0
+    covered = cov_checked = 0
+    timings: dict[str, list[float]] = {}
+    pass_time: float | None = None
+    traj: dict[str, list[Any]] = {
+        k: [] for k in ("t", "perceived", "true", "target", "dist_true", "dist_perceived", "v")
+    }
+    traj["iris"] = []
+    prev = None  # (result, perceived x, applied u)
+    ref = info["perception"].road.reference
+    for _ in range(int(job.get("max_steps", 400))):
+        x_now = np.asarray(info["perception"].ego, dtype=float)
+        if prev is not None:
+            res_p, x_p, u_p = prev
+            sol = res_p.mpc
+            if (
+                agent.robust
+                and sol is not None
+                and res_p.status == "ok"
+                and res_p.x_ref is not None
+            ):
+                checked += 1
+                contained += error_in_tube(x_now, sol.xbar[1], sol.Z_local, res_p.x_ref[1, 3])
+            pred = model.step(x_p, u_p, base.dt)
+            moving = x_p[2] >= 0.5 and pred[2] > 0.0  # the filter's learning rule (crawling out)
+            if agent.robust and res_p.W is not None and res_p.x_ref is not None and moving:
+                r = x_now - pred
+                r[3] = (r[3] + np.pi) % (2 * np.pi) - np.pi
+                th = float(res_p.x_ref[0, 3])
+                c, s = np.cos(th), np.sin(th)
+                r_loc = np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1], r[2], r[3]])
+                cov_checked += 1
+                covered += bool(
+                    np.all((r_loc >= res_p.W.lo - 1e-12) & (r_loc <= res_p.W.hi + 1e-12))
+                )
+        action, _ = agent.predict(obs)
+        res = agent.last_result
+        prev = (res, x_now, np.asarray(res.u, dtype=float).copy())
+        for key, val in res.timings.items():
+            timings.setdefault(key, []).append(float(val))
+        fallback += res.status == "fallback"
+        infeasible += res.status == "infeasible"
+        obs, _, term, trunc, info = env.step(action)
+        n_steps += 1
+        xt = info["true_state"]
+        speeds.append(float(xt[2]))
+        min_gap = min(min_gap, float(info["min_gap"]))
+        collision |= bool(info["collision"])
+        offroad |= bool(info["offroad"])
+        tgt = _target_xy(base)
+        if tgt is not None and pass_time is None:
+            s_ego, _ = ref.to_frenet(np.asarray(xt[:2]))
+            s_tgt, _ = ref.to_frenet(tgt)
+            if float(s_ego) > float(s_tgt) + base.config.ego_length:
+                pass_time = float(info["time"])
+        if record_traj:
+            p = info["perception"]
+            traj["t"].append(float(info["time"]))
+            traj["perceived"].append([float(v) for v in p.ego[:2]])
+            traj["true"].append([float(v) for v in xt[:2]])
+            traj["v"].append(float(xt[2]))
+            traj["target"].append(None if tgt is None else [float(v) for v in tgt])
+            traj["dist_true"].append(float(info["target_distance"]))
+            dp = float("inf")
+            if tgt is not None and p.obstacles:
+                dists = [float(np.hypot(*(o.state[:2] - p.ego[:2]))) for o in p.obstacles]
+                dp = min(dists, key=lambda d: abs(d - float(info["target_distance"])))
+            traj["dist_perceived"].append(dp)
+            if n_steps % 20 == 1 and res.iris_A.size:
+                from safe_tube_env.geometry import HPolytope
+
+                try:
+                    verts = HPolytope(res.iris_A, res.iris_b).vertices()
+                    traj["iris"].append(verts.tolist())
+                except ValueError:
+                    pass
+        if term or trunc:
+            break
+    wall = time.perf_counter() - t0
+    env.close()
+    rec: dict[str, Any] = {
+        "scenario": scenario,
+        "noise": noise,
+        "controller": controller,
+        "seed": seed,
+        "steps": n_steps,
+        "collision": collision,
+        "offroad": offroad,
+        "min_gap": min_gap,
+        "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
+        "pass_time": pass_time,
+        "fallback_steps": fallback,
+        "infeasible_steps": infeasible,
+        "containment": contained / checked if checked else None,
+        "coverage": covered / cov_checked if cov_checked else None,
+        "timing_ms": {k: 1e3 * float(np.median(v)) for k, v in timings.items()},
+        "timing_p99_ms": 1e3 * float(np.percentile(timings.get("total", [0.0]), 99)),
+        "wall_s": wall,
+    }
+    if record_traj:
+        rec["trajectory"] = traj
+    return rec
+
+
+# ----------------------------------------------------------------------------- running
+def _key(r: dict[str, Any]) -> tuple[str, str, str, int]:
+    return (r["scenario"], r["noise"], r["controller"], int(r["seed"]))
+
+
+def load_records(path: Path) -> list[dict[str, Any]]:
+    """Episodes already in the JSONL file (a truncated last line is skipped)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[str, Any]]:
+    """Run the jobs not yet in ``path`` (in parallel) and append each record as it finishes."""
+    from tqdm import tqdm
+
+    done = {_key(r) for r in load_records(path)}
+    todo = [j for j in jobs if _key(j) not in done]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if todo:
+        ctx = mp.get_context("spawn")
+        with path.open("a") as fh, ctx.Pool(max(1, workers)) as pool:
+            it: Iterable[dict[str, Any]] = pool.imap_unordered(run_episode, todo)
+            for rec in tqdm(it, total=len(todo), desc="episodes", unit="ep"):
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+    return load_records(path)
+
+
+# ----------------------------------------------------------------------------- reporting
+def summarize(records: list[dict[str, Any]]) -> str:
+    """Markdown tables, one per scenario, one row per noise x controller."""
+    lines = []
+    for scen in SCENARIOS:
+        rows = [r for r in records if r["scenario"] == scen]
+        if not rows:
+            continue
+        lines += [
+            f"### {scen}",
+            "",
+            "| noise | controller | episodes | collisions | collision rate [95% Wilson] | "
+            "off-road | mean min gap m | min gap m | mean speed m/s | time to pass s | "
+            "fallback+infeasible steps % | tube containment % | W coverage % | "
+            "loop median ms | loop p99 ms |",
+            "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for noise in NOISES:
+            for ctrl in CONTROLLERS:
+                g = [r for r in rows if r["noise"] == noise and r["controller"] == ctrl]
+                if not g:
+                    continue
+                n = len(g)
+                k = sum(r["collision"] for r in g)
+                lo, hi = wilson_interval(k, n)
+                off = sum(r["offroad"] for r in g)
+                gaps = [r["min_gap"] for r in g]
+                passes = [r["pass_time"] for r in g if r["pass_time"] is not None]
+                steps = sum(r["steps"] for r in g)
+                fb = sum(r["fallback_steps"] + r["infeasible_steps"] for r in g)
+                cont = [r["containment"] for r in g if r["containment"] is not None]
+                cov = [r["coverage"] for r in g if r["coverage"] is not None]
+                loop = [r["timing_ms"].get("total", float("nan")) for r in g]
+                p99 = [r["timing_p99_ms"] for r in g]
+                lines.append(
+                    f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
+                    f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
+                    f"{np.mean([r['mean_speed'] for r in g]):.2f} | "
+                    f"{(f'{np.mean(passes):.1f} ({len(passes)}/{n})' if passes else '-')} | "
+                    f"{100 * fb / max(steps, 1):.1f} | "
+                    f"{(f'{100 * np.mean(cont):.2f}' if cont else '-')} | "
+                    f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | "
+                    f"{np.median(loop):.2f} | {np.median(p99):.2f} |"
+                )
+        lines.append("")
+    comp = [r for r in records if r["controller"] != "nominal"]
+    if comp:
+        keys = sorted({k for r in comp for k in r["timing_ms"]})
+        lines += [
+            "### Loop time per component (median over episodes of the per-episode median, ms)",
+            "",
+        ]
+        lines += ["| component | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
+        for ctrl in CONTROLLERS:
+            g = [r for r in records if r["controller"] == ctrl]
+            if g:
+                vals = [np.median([r["timing_ms"].get(k, np.nan) for r in g]) for k in keys]
+                lines.append(f"| {ctrl} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
+    """Paper-style figures from one recorded episode per scenario and controller (seed 0)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files: list[Path] = []
+    for scen in SCENARIOS:
+        recs = {
+            c: run_episode(
+                {
+                    "scenario": scen,
+                    "noise": "paper",
+                    "controller": c,
+                    "seed": 0,
+                    "trajectory": True,
+                    "max_steps": max_steps,
+                }
+            )
+            for c in ("nominal", "tube")
+        }
+        fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+        for ax, (ctrl, rec) in zip(axes, recs.items(), strict=True):
+            tr = rec["trajectory"]
+            for poly in tr["iris"]:
+                pv = np.asarray([*poly, poly[0]])
+                ax.fill(pv[:, 0], pv[:, 1], color="tab:green", alpha=0.08)
+                ax.plot(pv[:, 0], pv[:, 1], color="tab:green", lw=0.6)
+            P, T = np.asarray(tr["perceived"]), np.asarray(tr["true"])
+            ax.plot(P[:, 0], P[:, 1], color="purple", lw=1.0, label="perceived ego")
+            ax.plot(T[:, 0], T[:, 1], color="tab:blue", lw=1.5, label="true ego")
+            tg = np.asarray([p for p in tr["target"] if p is not None])
+            if tg.size:
+                ax.plot(tg[:, 0], tg[:, 1], color="tab:red", lw=1.5, label="target")
+            ax.set_title(
+                f"{scen}, {ctrl} MPC: collision={rec['collision']}, min gap {rec['min_gap']:.2f} m"
+            )
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_ylabel("y [m]")
+            ax.legend(loc="upper left", fontsize=8)
+        axes[-1].set_xlabel("x [m]")
+        fig.tight_layout()
+        f = out / f"trajectory_{scen}.png"
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f)
+
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for ctrl, rec in recs.items():
+            tr = rec["trajectory"]
+            ax.plot(tr["t"], tr["v"], label=f"{ctrl} MPC")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("true speed [m/s]")
+        ax.set_title(f"{scen}: velocity profiles (paper noise, seed 0)")
+        ax.legend()
+        fig.tight_layout()
+        f = out / f"velocity_{scen}.png"
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f)
+
+        if scen == "intersection":
+            fig, ax = plt.subplots(figsize=(8, 3.5))
+            for ctrl, rec in recs.items():
+                tr = rec["trajectory"]
+                ax.plot(tr["t"], tr["dist_true"], label=f"{ctrl}: actual")
+                ax.plot(tr["t"], tr["dist_perceived"], "--", label=f"{ctrl}: perceived")
+            ax.axhline(3.5, color="k", lw=1, ls=":", label="3.5 m safe distance")
+            ax.set_ylim(0, 40)
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel("distance to target [m]")
+            ax.set_title("intersection: perceived and actual centre distance to the crossing car")
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            f = out / "distance_intersection.png"
+            fig.savefig(f, dpi=110)
+            plt.close(fig)
+            files.append(f)
+        if gif:
+            files.append(record_gif(scen, out / f"episode_{scen}.gif", max_steps))
+    return files
+
+
+def record_gif(scenario: str, path: Path, max_steps: int, every: int = 3) -> Path:
+    """One tube-MPC episode rendered with the shield overlays, as an animated GIF."""
+    import gymnasium as gym
+    from PIL import Image
+
+    import safe_tube_env  # noqa: F401
+    from safe_tube_env.agents import TubeMPCAgent
+    from safe_tube_env.wrappers import draw_certificate
+
+    env = gym.make("SafeTube-v0", scenario=scenario, noise="paper", render_mode="rgb_array")
+    agent = TubeMPCAgent(env)
+    obs, _ = env.reset(seed=0)
+    frames = []
+    for k in range(max_steps):
+        action, _ = agent.predict(obs)
+        assert agent.last_result is not None
+        base: Any = env.unwrapped
+        draw_certificate(base.overlay, agent.last_result)
+        obs, _, term, trunc, _ = env.step(action)
+        if k % every == 0:
+            frame: Any = env.render()
+            frames.append(Image.fromarray(frame))
+        if term or trunc:
+            break
+    env.close()
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=50 * every, loop=0)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry (also used by ``safe-tube bench nominal-vs-tube``)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--episodes", type=int, default=3, help="seeds per scenario x noise x controller"
+    )
+    ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/nominal_vs_tube"))
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
+    ap.add_argument("--noise", nargs="+", default=["paper"], choices=NOISES)
+    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    ap.add_argument("--max-steps", type=int, default=400, help="steps per episode (0.05 s each)")
+    ap.add_argument(
+        "--seed-offset", type=int, default=1000, help="first seed (held out from tests)"
+    )
+    ap.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument("--gif", action="store_true", help="also write one GIF per scenario")
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error("--episodes must be >= 1")
+    args.out.mkdir(parents=True, exist_ok=True)
+    jobs = [
+        {
+            "scenario": s,
+            "noise": n,
+            "controller": c,
+            "seed": args.seed_offset + i,
+            "max_steps": args.max_steps,
+        }
+        for s in args.scenarios
+        for n in args.noise
+        for c in args.controllers
+        for i in range(args.episodes)
+    ]
+    t0 = time.perf_counter()
+    records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers)
+    wanted = {_key(j) for j in jobs}
+    records = [r for r in records if _key(r) in wanted]
+    table = summarize(records)
+    header = (
+        f"# Nominal vs tube MPC\n\n{len(records)} episodes, up to {args.max_steps} steps "
+        f"(0.05 s) each, seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
+        f"{args.workers} workers, {time.perf_counter() - t0:.0f} s wall.\n\n"
+    )
+    (args.out / "results.md").write_text(header + table)
+    print(header + table)
+    if args.figures:
+        files = draw_figures(args.out, args.max_steps, args.gif)
+        print("figures:", ", ".join(str(f) for f in files))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""The safety shield wrapper and the full-stack MPC agents, on the real env (no mocks)."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+from safe_tube_env.control.mpc import error_in_tube
+from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
+
+
+def _shielded(scenario: str = "intersection", robust: bool = True) -> TubeMPCShield:
+    return TubeMPCShield(gym.make("SafeTube-v0", scenario=scenario, noise="paper"), robust=robust)
+
+
+def _run(env: gym.Env, actions: list[np.ndarray], seed: int = 3) -> list[dict]:
+    env.reset(seed=seed)
+    infos = []
+    for a in actions:
+        _, _, term, trunc, info = env.step(a)
+        infos.append(info)
+        if term or trunc:
+            break
+    return infos
+
+
+def test_shield_info_and_applied_action_are_consistent() -> None:
+    env = _shielded()
+    infos = _run(env, [np.array([1.0, 0.0], dtype=np.float32)] * 30)
+    scale = env.unwrapped.action_scale
+    for info in infos:
+        sh = info["shield"]
+        assert sh["status"] in ("ok", "fallback", "infeasible")
+        u = sh["u_applied"]
+        assert np.all(np.isfinite(u))
+        assert np.all(u >= scale.low - 1e-9) and np.all(u <= scale.high + 1e-9)
+        np.testing.assert_allclose(scale.to_physical(sh["action_applied"]), u, atol=1e-5)
+        assert "cost" in info
+        assert ("iris_A" in sh and "xbar" in sh) or sh["status"] == "infeasible"
+        if sh["intervened"]:
+            assert sh["correction"] > 1e-3
+    assert any(i["shield"]["status"] == "ok" for i in infos)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.array([np.nan, 0.0]),
+        np.array([0.0, np.inf]),
+        np.array([3.0, 0.0]),
+        np.array([0.1, 0.2, 0.3]),
+    ],
+)
+def test_invalid_actions_are_replaced_and_flagged(bad: np.ndarray) -> None:
+    env = _shielded()
+    env.reset(seed=1)
+    _, _, _, _, info = env.step(bad)
+    sh = info["shield"]
+    assert sh["invalid_action"] and sh["intervened"]
+    assert np.all(np.isfinite(sh["u_applied"]))
+    scale = env.unwrapped.action_scale
+    assert np.all(sh["u_applied"] >= scale.low) and np.all(sh["u_applied"] <= scale.high)
+
+
+def test_shield_reads_perception_only_not_the_true_state() -> None:
+    """Corrupting the simulator's true state after perception is formed does not change the
+    shield's decision, over a whole episode prefix: at every step the filter is probed twice from
+    the same state (its state saved by pickling), once with the true ego and traffic states
+    overwritten by garbage, and both probes give bit-identical commands."""
+    # a probe with a corrupted true state gives the same command as the probe without
+    env = _shielded()
+    env.reset(seed=5)
+    base = env.unwrapped
+    for k in range(25):
+        a = np.array([0.8, 0.05 * np.sin(0.3 * k)], dtype=np.float32)
+        u_policy = env.action_scale.to_physical(a)
+        snapshot = pickle.dumps(env.filter)
+        clean = pickle.loads(snapshot).project(env._perception, u_policy).u
+        saved = base._x.copy()
+        base._x[:] = np.array([1e6, -1e6, 99.0, 3.0])
+        dirty = pickle.loads(snapshot).project(env._perception, u_policy).u
+        base._x[:] = saved
+        np.testing.assert_array_equal(clean, dirty)
+        _, _, term, trunc, info = env.step(a)
+        np.testing.assert_array_equal(info["shield"]["u_applied"], clean)
+        if term or trunc:
+            break
+
+
+def test_shield_is_picklable_and_resets_its_state() -> None:
+    env = _shielded()
+    _run(env, [np.array([1.0, 0.0], dtype=np.float32)] * 5)
+    clone = pickle.loads(pickle.dumps(env))
+    a = _run(env, [np.array([0.5, 0.0], dtype=np.float32)] * 10, seed=11)
+    b = _run(clone, [np.array([0.5, 0.0], dtype=np.float32)] * 10, seed=11)
+    for ia, ib in zip(a, b, strict=True):
+        np.testing.assert_allclose(ia["shield"]["u_applied"], ib["shield"]["u_applied"], atol=1e-9)
+
+
+def test_shield_in_sb3_make_vec_env_and_gym_vector_env() -> None:
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("SafeTube-Intersection-v0", n_envs=2, seed=0, wrapper_class=TubeMPCShield)
+    venv.reset()
+    for _ in range(5):
+        _, _, _, infos = venv.step(np.tile([1.0, 0.0], (2, 1)).astype(np.float32))
+        assert all("shield" in i for i in infos)
+    venv.close()
+    genv = gym.vector.SyncVectorEnv(
+        [lambda: TubeMPCShield(gym.make("SafeTube-Curve-v0", noise="paper")) for _ in range(2)]
+    )
+    genv.reset(seed=0)
+    _, _, _, _, infos = genv.step(np.tile([1.0, 0.0], (2, 1)).astype(np.float32))
+    assert "shield" in infos
+    genv.close()
+
+
+def test_correction_penalty_reduces_the_reward_by_the_correction() -> None:
+    cfg = ShieldConfig(correction_penalty=2.0)
+    plain = _shielded()
+    pen = TubeMPCShield(gym.make("SafeTube-v0", scenario="intersection", noise="paper"), config=cfg)
+    act = np.array([1.0, 0.6], dtype=np.float32)
+    plain.reset(seed=2)
+    pen.reset(seed=2)
+    _, r0, _, _, i0 = plain.step(act)
+    _, r1, _, _, i1 = pen.step(act)
+    c = i1["shield"]["correction"]
+    np.testing.assert_allclose(i0["shield"]["u_applied"], i1["shield"]["u_applied"])
+    np.testing.assert_allclose(float(r0) - float(r1), 2.0 * c**2, atol=1e-9)
+
+
+def test_render_draws_the_overlays() -> None:
+    env = TubeMPCShield(
+        gym.make("SafeTube-v0", scenario="curve", noise="paper", render_mode="rgb_array")
+    )
+    env.reset(seed=0)
+    env.step(np.array([0.5, 0.0], dtype=np.float32))
+    kinds = {k for _, k, _ in env.unwrapped.overlay.polygons}
+    kinds |= {k for _, k, _ in env.unwrapped.overlay.polylines}
+    assert {"frenet"} <= kinds
+    frame = env.render()
+    assert frame is not None and frame.std() > 1.0
+
+
+# ------------------------------------------------------------------ agents
+@pytest.mark.parametrize("cls", [TubeMPCAgent, NominalMPCAgent])
+def test_agents_work_with_sb3_evaluate_policy(cls: type) -> None:
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(gym.make("SafeTube-Intersection-v0", noise="paper", max_episode_steps=40))
+    agent = cls(env)
+    mean, std = evaluate_policy(agent, env, n_eval_episodes=2, deterministic=True)
+    assert np.isfinite(mean) and np.isfinite(std)
+    assert agent.last_result is not None
+
+
+def test_tube_agent_keeps_the_error_in_the_tube_on_the_curve() -> None:
+    """The tube's promise, checked on the real env: the next perceived state lies in
+    ``xbar_1 + Z`` after the steps the QP solved (``ok``), with the GP-learned W. The rate is
+    measured (the GP bound is learned, not guaranteed); the benchmark reports it at scale."""
+    env = gym.make("SafeTube-v0", scenario="curve", noise="paper")
+    agent = TubeMPCAgent(env)
+    obs, info = env.reset(seed=0)
+    inside = checked = 0
+    prev = None
+    for _ in range(120):
+        x_now = info["perception"].ego
+        if prev is not None and prev.status == "ok" and prev.mpc is not None:
+            checked += 1
+            inside += error_in_tube(x_now, prev.mpc.xbar[1], prev.mpc.Z_local, prev.x_ref[1, 3])
+        action, _ = agent.predict(obs)
+        prev = agent.last_result
+        obs, _, term, trunc, info = env.step(action)
+        assert not info["collision"]
+        if term or trunc:
+            break
+    assert checked >= 50
+    assert inside / checked >= 0.9
