@@ -35,7 +35,7 @@ import numpy as np
 
 SCENARIOS = ("overtake", "intersection", "curve")
 CONTROLLERS = ("nominal", "tube", "tube-oracle")
-NOISES = ("paper", "strong")
+NOISES = ("paper", "strong", "extreme")
 
 
 # ----------------------------------------------------------------------------- statistics

@@ -416,3 +416,29 @@ def test_heading_frame_w_gives_the_tube_of_the_unrotated_box() -> None:
     np.testing.assert_allclose(h1.Z_local.support(dirs), h2.Z_local.support(dirs), rtol=1e-12)
     # the global frame adds the heading-quantum inflation, so it is a (slight) superset
     assert np.all(g.Z_local.support(dirs) >= h1.Z_local.support(dirs) - 1e-12)
+
+
+def test_geometric_w_grid_rounds_outward_and_reuses_the_tube() -> None:
+    """The geometric W grid rounds lo down and hi up (the cached tube is for a superset, within
+    the ratio), and W boxes that differ by a few percent share one cached tube."""
+    from safe_tube_env.control.mpc import _geometric_round
+
+    rng = np.random.default_rng(4)
+    q0 = np.array([1e-3, 1e-3, 1e-3, 2e-4])
+    for _ in range(500):
+        v = rng.normal(scale=0.05, size=4) * rng.choice([0.0, 1.0, 1e-3], size=4)
+        _, up = _geometric_round(v, q0, 1.15, up=True)
+        _, dn = _geometric_round(v, q0, 1.15, up=False)
+        assert np.all(up >= v - 1e-15) and np.all(dn <= v + 1e-15)
+        big = np.abs(v) > q0
+        assert np.all(np.abs(up - v)[big] <= 0.15 * np.abs(v)[big] + 1e-15)
+        assert np.all(np.abs(dn - v)[big] <= 0.15 * np.abs(v)[big] + 1e-15)
+    mpc = TubeMPC(MPCConfig(w_quantum_ratio=1.15))
+    hi = q0 * 1.15 ** np.array([20.5, 21.5, 18.5, 22.5])  # mid-cell values
+    lo = -hi
+    a = mpc.tube(10.0, 0.0, (lo, hi))
+    b = mpc.tube(10.0, 0.0, (lo * 1.03, hi * 0.97))
+    assert a is b
+    dirs = rng.normal(size=(100, 4))
+    exact = TubeMPC(MPCConfig()).tube(10.0, 0.0, (lo, hi))
+    assert np.all(a.Z_local.support(dirs) >= exact.Z_local.support(dirs) - 1e-12)

@@ -168,6 +168,11 @@ class MPCConfig:
         Cache quantization of the design speed and the reference heading, ``> 0``.
     w_quantum : tuple of 4 floats, default (1e-3, 1e-3, 1e-3, 2e-4)
         Outward rounding grid of ``W`` per state dimension, ``> 0``.
+    w_quantum_ratio : float or None, default None
+        ``None``: the grid of ``W`` is uniform with step ``w_quantum``. A ratio ``r > 1`` makes
+        it geometric, ``{0, ±w_quantum r^k : k >= 0}``: a bound that moves by a few percent (a
+        learned ``W`` does every step) then keeps its cached tube, at a conservatism of at most
+        the factor ``r`` per bound.
     cache_size : int, default 64
         Number of cached tubes, ``>= 1``.
     target_weight : float, default 100
@@ -215,6 +220,7 @@ class MPCConfig:
     speed_quantum: float = 0.5
     heading_quantum: float = 0.035
     w_quantum: tuple[float, float, float, float] = (1e-3, 1e-3, 1e-3, 2e-4)
+    w_quantum_ratio: float | None = None
     cache_size: int = 64
     target_weight: float = 100.0
     target_tracking_scale: float = 1e-3
@@ -268,7 +274,8 @@ class MPCConfig:
         h = self.nominal_heading_error
         if h is not None and not (0.0 < h <= self.theta_max):
             raise ValueError(
-                f"nominal_heading_error must be None or in (0, theta_max={self.theta_max}], got {h!r}"
+                "nominal_heading_error must be None or in "
+                f"(0, theta_max={self.theta_max}], got {h!r}"
             )
         if len(self.perception_error) != 2 or any(
             not np.isfinite(p) or p < 0 for p in self.perception_error
@@ -278,6 +285,9 @@ class MPCConfig:
             )
         if len(self.w_quantum) != 4 or any(not np.isfinite(q) or q <= 0 for q in self.w_quantum):
             raise ValueError(f"w_quantum must be 4 values in (0, inf), got {self.w_quantum!r}")
+        r = self.w_quantum_ratio
+        if r is not None and not (np.isfinite(r) and r > 1.0):
+            raise ValueError(f"w_quantum_ratio must be None or a finite ratio > 1, got {r!r}")
         if self.W_frame not in ("global", "heading"):
             raise ValueError(f'W_frame must be "global" or "heading", got {self.W_frame!r}')
         if self.mrpi_max_order is not None and not self.mrpi_max_order >= 1:
@@ -582,6 +592,31 @@ def _wrap(angle: FloatArray | float) -> FloatArray:
     return np.asarray(np.mod(np.asarray(angle) + np.pi, 2.0 * np.pi) - np.pi)
 
 
+def _geometric_round(
+    v: FloatArray, q0: FloatArray, ratio: float, up: bool
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """Round ``v`` to the grid ``{0, ±q0 ratio^k : k >= 0}``, up (``>= v``) or down (``<= v``).
+
+    Returns the integer codes (``0`` for 0, ``±(k + 1)`` for ``±q0 ratio^k``) and the values.
+    """
+    sign = np.sign(v)
+    mag = np.abs(v)
+    # rounding a positive value up (or a negative one down) grows the magnitude, else shrinks
+    grow = (sign > 0) == up
+    with np.errstate(divide="ignore"):
+        e = np.log(np.maximum(mag, 1e-300) / q0) / np.log(ratio)
+    e_grow = np.maximum(np.ceil(e - 1e-9), 0.0)
+    e_shrink = np.floor(e + 1e-9)
+    k = np.where(grow, e_grow, e_shrink)
+    code = np.where((mag == 0.0) | (~grow & (e_shrink < 0.0)), 0, k + 1).astype(np.int64)
+    if up:  # values in (-q0, 0] round up to 0, (0, q0] to q0
+        code = np.where((sign > 0) & (code == 0), 1, code)
+    else:
+        code = np.where((sign < 0) & (code == 0), 1, code)
+    val = np.where(code > 0, q0 * ratio ** (code - 1.0), 0.0) * np.where(sign < 0, -1.0, 1.0)
+    return (code * np.where(sign < 0, -1, 1)).astype(np.int64), val
+
+
 def _box_of(W: DisturbanceLike) -> tuple[FloatArray, FloatArray]:
     if isinstance(W, Zonotope):
         return W.box_hull()
@@ -743,15 +778,19 @@ class _LTVMPC:
             return TubeSet(lqr, self._zero_Z, self._zero_Z, np.zeros((_N_X, 0)), True, zero, zero)
         lo, hi = _box_of(W)
         wq = np.asarray(cfg.w_quantum)
-        ilo = np.floor(lo / wq).astype(np.int64)
-        ihi = np.ceil(hi / wq).astype(np.int64)
+        if cfg.w_quantum_ratio is None:
+            ilo = np.floor(lo / wq).astype(np.int64)
+            ihi = np.ceil(hi / wq).astype(np.int64)
+            lo_q, hi_q = ilo * wq, ihi * wq
+        else:
+            ilo, lo_q = _geometric_round(lo, wq, cfg.w_quantum_ratio, up=False)
+            ihi, hi_q = _geometric_round(hi, wq, cfg.w_quantum_ratio, up=True)
         ith = round(float(theta_ref) / cfg.heading_quantum) if cfg.W_frame == "global" else 0
         key = (round(lqr.speed / cfg.speed_quantum), ith, tuple(ilo), tuple(ihi))
         hit = self._tube_cache.get(key)
         if hit is not None:
             self._tube_cache.move_to_end(key)
             return hit
-        lo_q, hi_q = ilo * wq, ihi * wq
         th_q = ith * cfg.heading_quantum
         T = heading_frame(th_q) if cfg.W_frame == "global" else np.eye(_N_X)
         center = T @ (0.5 * (lo_q + hi_q))
@@ -808,7 +847,8 @@ class _LTVMPC:
         X_c : HPolytope
             Convex free region on ``(p_x, p_y)`` (IRIS); the car's footprint must stay inside.
         W : DisturbanceBound, (lo, hi) tuple or Zonotope, optional
-            One-step disturbance set, in the frame set by ``config.W_frame`` (required by :class:`TubeMPC`, ignored by
+            One-step disturbance set, in the frame set by ``config.W_frame`` (required by
+            :class:`TubeMPC`, ignored by
             :class:`NominalMPC`); a Zonotope is replaced by its bounding box.
         u_target : array_like, shape (2,), optional
             Policy-target mode: minimize ``target_weight ||u - u_target||²`` (normalized inputs)

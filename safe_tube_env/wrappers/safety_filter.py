@@ -295,6 +295,7 @@ class SafetyFilter:
                 perception_error=(config.sensor_accuracy[0], config.sensor_accuracy[1]),
                 perception_heading_error=float(config.sensor_accuracy[3]),
                 W_frame="heading",
+                w_quantum_ratio=1.15,
                 v_floor=8.0,
                 nominal_heading_error=0.05,
             )
