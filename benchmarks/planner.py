@@ -2,9 +2,11 @@
 
 Scene: a straight three-lane road, ego at 20 m/s in the middle lane, six cars around it (lead car,
 cars in both adjacent lanes, a parked car, a crossing car), predicted with
-:func:`safe_tube_env.prediction.predict` over 4 s at 0.1 s (6 obstacles x 40 steps: 5 reachable
-boxes + 35 particle footprints). The candidate count is varied through the sampling density
-(terminal times x lateral targets x target speeds). Median over repetitions after a warm-up.
+:func:`safe_tube_env.prediction.predict` over 4 s at 0.1 s with the default
+``PredictionConfig`` (6 obstacles x 40 steps: 5 reachable steps of ``splits`` heading-split
+rectangles per obstacle + 35 particle footprints). The candidate count is varied through the
+sampling density (terminal times x lateral targets x target speeds). Median over repetitions after
+a warm-up.
 
 If frenetix is installed, the anchor ``/work/shared/anchors/frenet/bench_frenetix.py`` is run in
 the same run (its candidate counts: 90 ... 5508 at level 0-3, without collision checks) and the
@@ -90,17 +92,19 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=60)
     parser.add_argument("--no-anchor", action="store_true")
     args = parser.parse_args()
+    load = os.getloadavg()
     road, ego, obstacles = scene()
     occ = predict(obstacles, horizon=4.0, dt=0.1)
     rows = []
     for times, n_lat, n_v in GRID:
         planner = FrenetPlanner(PlannerConfig(terminal_times=times, n_lateral=n_lat, n_speeds=n_v))
         plan = planner.plan(ego, occ, road, reference_speed=25.0)  # warm-up (and numba compile)
-        ts = []
+        ts, cpu = [], []
         for _ in range(args.reps):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             plan = planner.plan(ego, occ, road, reference_speed=25.0)
             ts.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
         assert plan.candidates is not None
         counts = plan.candidates.counts()
         rows.append(
@@ -108,6 +112,7 @@ def main() -> None:
                 "candidates": plan.candidates.n,
                 "median_ms": 1e3 * float(np.median(ts)),
                 "p90_ms": 1e3 * float(np.percentile(ts, 90)),
+                "cpu_median_ms": 1e3 * float(np.median(cpu)),
                 "min_ms": 1e3 * float(np.min(ts)),
                 "feasible": counts["ok"],
                 "collision": counts["collision"],
@@ -117,7 +122,8 @@ def main() -> None:
         r = rows[-1]
         print(
             f"{r['candidates']:5d} candidates: median {r['median_ms']:6.2f} ms "
-            f"(p90 {r['p90_ms']:6.2f}, min {r['min_ms']:6.2f}), feasible {r['feasible']}, "
+            f"(p90 {r['p90_ms']:6.2f}, min {r['min_ms']:6.2f}, CPU {r['cpu_median_ms']:6.2f}), "
+            f"feasible {r['feasible']}, "
             f"collision {r['collision']}",
             flush=True,
         )
@@ -126,18 +132,29 @@ def main() -> None:
         "# Frenet planner: planning time vs number of candidates",
         "",
         f"Scene: straight 3-lane road, ego at 20 m/s, 6 obstacles x {occ.n_steps} occupancy steps "
-        f"({occ.short_term_steps} reachable boxes + particles), horizon 4 s at 0.1 s; "
+        f"({occ.short_term_steps} reachable steps with {occ.n_polygons // occ.n_obstacles} "
+        "heading-split rectangles per obstacle, then particles), horizon 4 s at 0.1 s; "
         f"collision checks, limits, road and costs included. Median of {args.reps} runs, "
-        "OPENBLAS_NUM_THREADS=1, 2 shared cores.",
+        "OPENBLAS_NUM_THREADS=1, 2 shared cores; 1-min load average before / after the run: "
+        f"{load[0]:.2f} / {os.getloadavg()[0]:.2f} (other jobs share the cores: a load above 2 "
+        "slows every timing). `CPU median` is the median of the thread's CPU time per plan "
+        "(`time.thread_time`), which excludes the time the process waits for a core.",
         "",
-        "| candidates | median ms | p90 ms | min ms | feasible | rejected: collision |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| candidates | median ms | p90 ms | min ms | CPU median ms | feasible "
+        "| rejected: collision |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['candidates']} | {r['median_ms']:.2f} | {r['p90_ms']:.2f} | {r['min_ms']:.2f} "
-            f"| {r['feasible']} | {r['collision']} |"
+            f"| {r['cpu_median_ms']:.2f} | {r['feasible']} | {r['collision']} |"
         )
+    if not anchor:
+        lines += [
+            "",
+            "frenetix is not installed in this run, so the anchor was not run (the issue quotes "
+            "frenetix (C++) at 7 ms for 720 candidates without collision checks on this machine).",
+        ]
     if anchor:
         lines += [
             "",
@@ -148,13 +165,13 @@ def main() -> None:
             "| ratio ours/frenetix |",
             "|---:|---:|---:|---:|",
         ]
-        counts = np.array([r["candidates"] for r in rows])
+        n_cands = np.array([r["candidates"] for r in rows])
         for n, ms in anchor:
-            j = int(np.argmin(np.abs(np.log(counts / n))))
+            j = int(np.argmin(np.abs(np.log(n_cands / n))))
             # scale ours linearly to the same count for the ratio
             ours = rows[j]["median_ms"] * n / rows[j]["candidates"]
             lines.append(
-                f"| {n} | {ms:.2f} | {ours:.2f} (scaled from {counts[j]}) | {ours / ms:.2f} |"
+                f"| {n} | {ms:.2f} | {ours:.2f} (scaled from {n_cands[j]}) | {ours / ms:.2f} |"
             )
             print(
                 f"frenetix {n} candidates: {ms:.2f} ms; ours scaled {ours:.2f} ms, "
@@ -162,7 +179,11 @@ def main() -> None:
             )
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "planner.md").write_text("\n".join(lines) + "\n")
-    (RESULTS / "planner.json").write_text(json.dumps({"ours": rows, "frenetix": anchor}, indent=1))
+    (RESULTS / "planner.json").write_text(
+        json.dumps(
+            {"ours": rows, "frenetix": anchor, "load_avg": [load[0], os.getloadavg()[0]]}, indent=1
+        )
+    )
     print("\n".join(lines))
 
 

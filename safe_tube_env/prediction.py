@@ -1,9 +1,12 @@
 """Two-stage prediction of the other cars' occupancy (the paper's prediction module, DESIGN §5).
 
 Stage 1, short term (default the first 0.5 s): a **sound** over-approximation of every obstacle's
-reachable occupancy, one axis-aligned box per time step. Stage 2, long term (up to the planning
-horizon): one nominal particle per obstacle (lane following or constant velocity) with its
-footprint. Both are stored as 4-vertex convex polygons in one :class:`Occupancy`.
+reachable occupancy, ``PredictionConfig.splits`` rectangles per obstacle and time step (one per
+subset of the reachable headings, default 6; ``splits=1, frame="axis"`` is one axis-aligned box).
+Stage 2, long term (up to the planning horizon): one nominal particle per obstacle (lane following
+or constant velocity) with its footprint. Both are stored as 4-vertex convex polygons in one
+:class:`Occupancy`, which also gives one convex hull per obstacle over a time window
+(:meth:`Occupancy.obstacle_hulls`, for IRIS).
 
 Time convention
 ---------------
@@ -45,8 +48,21 @@ Reachable-set bound (sound in continuous time)
   interval, ``max_th (L/2 |cos th| + W/2 |sin th|)`` (and the same for ``y``), from the four
   phase-shifted cosines ``R cos(th - phi_s)``. It is added (Minkowski sum) to the centre bounds.
 
-The box of step ``k`` is the union over its sub-steps. The only looseness is the decoupling of the
-centre bounds from the heading at which they are reached, and the sub-step discretization.
+The box of step ``k`` is the union over its sub-steps (:func:`reachable_boxes`). Its looseness
+is the decoupling of the centre bounds from the heading at which they are reached, and the
+sub-step discretization.
+
+Heading splits (the default occupancy, :func:`reachable_polygons`): the trajectories are
+partitioned by their heading at the middle of each step into ``m`` equal heading sub-intervals;
+for each subset the heading is also bounded backward and forward from that time (the yaw rate is
+bounded), and the same exact interval bounds are taken in the subset's own frame (rotated by the
+middle of its heading sub-interval), footprint included. Each subset gets a rectangle; the union
+is sound, and each trajectory stays in its subset's rectangle over the whole step interval. Most
+of the single box's excess is the spread of headings (a fan of rotated footprints inside one
+axis-aligned box); the split follows the fan. Tightness at 0.5 s for a car at 10 m/s with the
+default noise, union area over the area of the hull of 10^4 sampled trajectories' footprints
+(``benchmarks/prediction_soundness.py``): single box 1.41 (0°) / 1.96 (45°), default 6 splits
+about 1.11 / 1.13.
 
 Long-term stage
 ---------------
@@ -59,24 +75,27 @@ along the chord (exact for straight motion). This stage is a nominal prediction,
 References: the paper's two-stage prediction (reachable sets for the short term, particles for the
 long term); Althoff & Dolan (2014) for set-based occupancy prediction.
 
-Pure numpy; imports no gymnasium.
+numpy, with the short-term bound and the hulls compiled by numba; imports no gymnasium.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
+import numba as nb
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.geometry.shapes import box_polygon, rectangle_corners
+from safe_tube_env.geometry.shapes import rectangle_corners
 
 if TYPE_CHECKING:  # runtime import would be circular (perception -> planning -> prediction)
     from safe_tube_env.perception import PerceivedObstacle
+    from safe_tube_env.planning.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 __all__ = [
     "Occupancy",
@@ -85,6 +104,7 @@ __all__ = [
     "interval_cos",
     "predict",
     "reachable_boxes",
+    "reachable_polygons",
     "sample_obstacle_model",
 ]
 
@@ -98,8 +118,8 @@ class PredictionConfig:
     Parameters
     ----------
     short_term_horizon : float
-        Length of the sound reachable-box stage, s (default 0.5). Steps whose end time is within it
-        are short-term.
+        Length of the sound reachable-set stage, s (default 0.5). Steps whose end time is within
+        it are short-term.
     state_uncertainty : tuple of 4 floats
         Halfwidths of the perceived-state uncertainty box on ``[p_x, p_y, v, theta]`` (m, m, m/s,
         rad): the sensor's stated accuracy. Default ``(0.2, 0.2, 0.2, 0.1)`` (paper noise).
@@ -117,6 +137,17 @@ class PredictionConfig:
     substeps : int
         Integration sub-steps per prediction step (the bound is sound for any value; more is
         tighter).
+    splits : int
+        Number ``m`` of heading subsets per obstacle and short-term step (default 6): the
+        trajectories are partitioned by their heading at the middle of the step and each subset
+        gets its own sound rectangle, so each obstacle has ``m`` polygons per step (see
+        :func:`reachable_polygons`). ``1`` is the single-box bound. The default is the smallest
+        value meeting the tightness goal (union area / sampled hull <= 1.15 at 0.5 s for a car
+        at 10 m/s, heading 0° and 45°, see ``benchmarks/results/prediction_soundness.md``).
+    frame : {"heading", "axis"}
+        Orientation of the short-term rectangles: ``"heading"`` (default) aligns each with the
+        middle of its subset's heading range, ``"axis"`` gives axis-aligned boxes.
+        ``splits=1, frame="axis"`` is the single axis-aligned box of :func:`reachable_boxes`.
     """
 
     short_term_horizon: float = 0.5
@@ -127,6 +158,8 @@ class PredictionConfig:
     omega_max: float = 0.5
     a_lat_max: float = float("inf")
     substeps: int = 20
+    splits: int = 6
+    frame: Literal["heading", "axis"] = "heading"
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.short_term_horizon) or self.short_term_horizon < 0.0:
@@ -153,6 +186,12 @@ class PredictionConfig:
             raise ValueError(f"a_lat_max must be >= 0 (inf allowed), got {self.a_lat_max!r}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if isinstance(self.splits, bool) or int(self.splits) != self.splits or self.splits < 1:
+            raise ValueError(f"splits must be a positive integer, got {self.splits!r}")
+        object.__setattr__(self, "substeps", int(self.substeps))
+        object.__setattr__(self, "splits", int(self.splits))
+        if self.frame not in ("heading", "axis"):
+            raise ValueError(f'frame must be "heading" or "axis", got {self.frame!r}')
 
 
 # ---------------------------------------------------------------------------------- interval math
@@ -308,68 +347,380 @@ def reachable_boxes(
     return lo, hi
 
 
+# ---------------------------------------------------------------- split, oriented short-term stage
+_INV_PI = 1.0 / np.pi
+_INV_TWO_PI = 0.5 / np.pi
+_HALF_PI = 0.5 * np.pi
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _hits(gamma: float, period: float, inv_period: float, lo: float, hi: float) -> bool:
+    """Whether ``[lo, hi]`` contains a point ``gamma + n period`` (``n`` integer)."""
+    return gamma + period * np.ceil((lo - gamma) * inv_period) <= hi
+
+
+@nb.njit(cache=True, nogil=True)
+def _split_polygons_kernel(
+    states: FloatArray,
+    lengths: FloatArray,
+    widths: FloatArray,
+    n_steps: int,
+    dt: float,
+    substeps: int,
+    splits: int,
+    heading_frame: bool,
+    unc: FloatArray,
+    v_max: float,
+    a_min: float,
+    a_max: float,
+    omega_max: float,
+    a_lat_max: float,
+    out: FloatArray,
+) -> None:
+    """Fill ``out`` (K, n, splits, 4, 2) with the sound split reachable rectangles.
+
+    Scalar loop of the bound of :func:`reachable_polygons`. Index ``i`` runs over sub-steps
+    ``[tau_{i-1}, tau_i]``, ``tau_i = i h``. Per sub-step, the heading window of a subset
+    relative to its frame angle ``phi`` is ``[al, ah]``; its end points are either the forward
+    bound ``theta0 -+ Omega(tau_i)`` or the backward bound from the partition time, and their
+    cosines and sines come from tables by the angle-addition formulas (no trigonometric call in
+    the innermost loop).
+    """
+    n = states.shape[0]
+    h = dt / substeps
+    n_sub = n_steps * substeps
+    v_lo = np.empty(n_sub + 1)
+    v_hi = np.empty(n_sub + 1)
+    spread = np.zeros(n_sub + 1)  # spread[i] >= int_0^{tau_i} omega_bound
+    f_lo = np.empty(n_sub + 1)  # forward heading bounds at tau_i
+    f_hi = np.empty(n_sub + 1)
+    cf_lo = np.empty(n_sub + 1)
+    sf_lo = np.empty(n_sub + 1)
+    cf_hi = np.empty(n_sub + 1)
+    sf_hi = np.empty(n_sub + 1)
+    back = np.empty(n_sub + 1)  # backward heading slack from the partition time
+    c_back = np.empty(n_sub + 1)
+    s_back = np.empty(n_sub + 1)
+    for o in range(n):
+        px, py, v, th = states[o, 0], states[o, 1], states[o, 2], states[o, 3]
+        fa = 0.5 * lengths[o]
+        fb = 0.5 * widths[o]
+        r_fp = np.hypot(fa, fb)
+        beta = np.arctan2(fb, fa)
+        v0_lo = max(v - unc[2], 0.0)
+        v0_hi = max(v + unc[2], 0.0)
+        v_cap = max(v_max, v0_hi)
+        th0_lo = th - unc[3]
+        th0_hi = th + unc[3]
+        for i in range(1, n_sub + 1):
+            tau = h * i
+            lo_i = min(max(v0_lo + a_min * tau, 0.0), v0_lo, v_cap)
+            v_lo[i] = lo_i
+            v_hi[i] = max(min(v0_hi + a_max * tau, v_cap), v0_hi)
+            w = omega_max
+            if lo_i > 0.0:
+                w = min(w, a_lat_max / lo_i)
+            spread[i] = spread[i - 1] + w * h
+            f_lo[i] = th0_lo - spread[i]
+            f_hi[i] = th0_hi + spread[i]
+            cf_lo[i] = np.cos(f_lo[i])
+            sf_lo[i] = np.sin(f_lo[i])
+            cf_hi[i] = np.cos(f_hi[i])
+            sf_hi[i] = np.sin(f_hi[i])
+        for k in range(1, n_steps + 1):
+            jk = k * substeps
+            first = jk - substeps + 1  # first sub-step inside step k
+            jp = jk - substeps + (substeps + 1) // 2  # partition time t_p = tau_jp (mid-step)
+            t_lo_p = th0_lo - spread[jp]
+            t_hi_p = th0_hi + spread[jp]
+            width_p = (t_hi_p - t_lo_p) / splits
+            for i in range(1, jk + 1):
+                # |theta(s) - theta(t_p)| <= back[i] for every s in [tau_{i-1}, tau_i]
+                back[i] = spread[jp] - spread[i - 1] if i <= jp else spread[i] - spread[jp]
+                c_back[i] = np.cos(back[i])
+                s_back[i] = np.sin(back[i])
+            for j in range(splits):
+                # subset j: trajectories whose heading at t_p lies in [sa, sb]
+                sa = t_lo_p + j * width_p
+                sb = t_lo_p + (j + 1) * width_p if j < splits - 1 else t_hi_p
+                phi = 0.5 * (sa + sb) if heading_frame else 0.0
+                c1 = np.cos(phi)
+                s1 = np.sin(phi)
+                ra = sa - phi
+                rb = sb - phi
+                c_ra = np.cos(ra)
+                s_ra = np.sin(ra)
+                c_rb = np.cos(rb)
+                s_rb = np.sin(rb)
+                # initial position box projected on e1 = (c1, s1) and e2 = (-s1, c1)
+                p1 = c1 * px + s1 * py
+                u1 = unc[0] * abs(c1) + unc[1] * abs(s1)
+                p2 = -s1 * px + c1 * py
+                u2 = unc[0] * abs(s1) + unc[1] * abs(c1)
+                lo1, hi1, lo2, hi2 = p1 - u1, p1 + u1, p2 - u2, p2 + u2
+                back_lo = np.inf
+                front = -np.inf
+                right = np.inf
+                left = -np.inf
+                for i in range(1, jk + 1):
+                    vl = v_lo[i]
+                    vh = v_hi[i]
+                    # relative heading window [al, ah] and cos/sin at its ends
+                    al = f_lo[i] - phi
+                    if al >= ra - back[i]:
+                        cl = cf_lo[i] * c1 + sf_lo[i] * s1
+                        sl = sf_lo[i] * c1 - cf_lo[i] * s1
+                    else:
+                        al = ra - back[i]
+                        cl = c_ra * c_back[i] + s_ra * s_back[i]
+                        sl = s_ra * c_back[i] - c_ra * s_back[i]
+                    ah = f_hi[i] - phi
+                    if ah <= rb + back[i]:
+                        ch = cf_hi[i] * c1 + sf_hi[i] * s1
+                        sh = sf_hi[i] * c1 - cf_hi[i] * s1
+                    else:
+                        ah = rb + back[i]
+                        ch = c_rb * c_back[i] - s_rb * s_back[i]
+                        sh = s_rb * c_back[i] + c_rb * s_back[i]
+                    # exact ranges of cos and sin over [al, ah]
+                    cmax = 1.0 if _hits(0.0, _TWO_PI, _INV_TWO_PI, al, ah) else max(cl, ch)
+                    cmin = -1.0 if _hits(np.pi, _TWO_PI, _INV_TWO_PI, al, ah) else min(cl, ch)
+                    smax = 1.0 if _hits(_HALF_PI, _TWO_PI, _INV_TWO_PI, al, ah) else max(sl, sh)
+                    smin = -1.0 if _hits(-_HALF_PI, _TWO_PI, _INV_TWO_PI, al, ah) else min(sl, sh)
+                    # exact ranges of v cos(alpha), v sin(alpha) (linear in v, 0 <= vl <= vh)
+                    r1lo = vl * cmin if cmin >= 0.0 else vh * cmin
+                    r1hi = vh * cmax if cmax >= 0.0 else vl * cmax
+                    r2lo = vl * smin if smin >= 0.0 else vh * smin
+                    r2hi = vh * smax if smax >= 0.0 else vl * smax
+                    n1lo = lo1 + r1lo * h
+                    n1hi = hi1 + r1hi * h
+                    n2lo = lo2 + r2lo * h
+                    n2hi = hi2 + r2hi * h
+                    if i >= first:
+                        # footprint half-extents along e1 (fa|cos| + fb|sin|, peaks at
+                        # +-beta + n pi) and e2 (fa|sin| + fb|cos|, peaks at pi/2 +- beta + n pi)
+                        acl, ach, asl, ash = abs(cl), abs(ch), abs(sl), abs(sh)
+                        if _hits(beta, np.pi, _INV_PI, al, ah) or _hits(
+                            -beta, np.pi, _INV_PI, al, ah
+                        ):
+                            e1 = r_fp
+                        else:
+                            e1 = max(fa * acl + fb * asl, fa * ach + fb * ash)
+                        if _hits(_HALF_PI - beta, np.pi, _INV_PI, al, ah) or _hits(
+                            _HALF_PI + beta, np.pi, _INV_PI, al, ah
+                        ):
+                            e2 = r_fp
+                        else:
+                            e2 = max(fa * asl + fb * acl, fa * ash + fb * ach)
+                        # centre bounds are affine in time inside a sub-step: extremes at its ends
+                        back_lo = min(back_lo, min(lo1, n1lo) - e1)
+                        front = max(front, max(hi1, n1hi) + e1)
+                        right = min(right, min(lo2, n2lo) - e2)
+                        left = max(left, max(hi2, n2hi) + e2)
+                    lo1, hi1, lo2, hi2 = n1lo, n1hi, n2lo, n2hi
+                # CCW: (back, right), (front, right), (front, left), (back, left) in (e1, e2)
+                for q in range(4):
+                    u = back_lo if q == 0 or q == 3 else front
+                    w = right if q < 2 else left
+                    out[k - 1, o, j, q, 0] = c1 * u - s1 * w
+                    out[k - 1, o, j, q, 1] = s1 * u + c1 * w
+
+
+def reachable_polygons(
+    states: ArrayLike,
+    lengths: ArrayLike,
+    widths: ArrayLike,
+    n_steps: int,
+    dt: float,
+    config: PredictionConfig,
+) -> tuple[FloatArray, IntArray]:
+    """Sound occupancy of the obstacle model as ``m = config.splits`` rectangles per step.
+
+    The trajectories of one obstacle are partitioned, separately for every step ``k``, by their
+    heading at the partition time ``t_p``, the sub-step boundary at the middle of
+    ``[t_{k-1}, t_k]`` (``tau_{jp}``, ``jp = (k-1) S + ceil(S/2)``, ``S`` =
+    :attr:`~PredictionConfig.substeps`): the reachable heading interval
+    ``Th(t_p) = [theta0_lo - Omega(t_p), theta0_hi + Omega(t_p)]`` is cut into ``m`` equal
+    sub-intervals ``[a_j, b_j]``. For the trajectories of subset ``j`` the heading at any time
+    ``s`` is known both forward, ``theta(s) in Th(s)``, and from ``t_p``,
+    ``|theta(s) - theta(t_p)| <= |int_s^{t_p} omega_bound|``, so over the sub-step
+    ``[tau_{i-1}, tau_i]``
+
+    .. math::
+
+        \\theta \\in [\\max(\\theta^-(\\tau_i), a_j - B_i),\\;
+                      \\min(\\theta^+(\\tau_i), b_j + B_i)],
+        \\quad B_i = \\begin{cases} \\Omega(t_p) - \\Omega(\\tau_{i-1}) & \\tau_i \\le t_p \\\\
+                                   \\Omega(\\tau_i) - \\Omega(t_p) & \\text{otherwise} \\end{cases}
+
+    (``Omega`` the right-endpoint sum of the yaw-rate bound, an upper bound of its integral over
+    any union of sub-steps since the bound does not decrease with time). Partitioning at the
+    middle of the step rather than at its end halves the heading slack ``B`` over the step's own
+    interval, which is where the rectangle is measured. The centre is then bounded exactly as in
+    :func:`reachable_boxes`, but in the subset's frame (axes ``e1 = (cos phi, sin phi)``,
+    ``e2 = (-sin phi, cos phi)``, ``phi = (a_j + b_j) / 2`` for ``frame="heading"``, 0 for
+    ``"axis"``): the velocity components ``v cos(theta - phi)``, ``v sin(theta - phi)`` by exact
+    interval extremes over the speed interval ``V(tau_i)`` and the heading window, the initial
+    position box by its projection, the footprint by its exact half-extents along ``e1`` and
+    ``e2`` over the heading window (``L/2 |cos alpha| + W/2 |sin alpha|`` and
+    ``L/2 |sin alpha| + W/2 |cos alpha|``, ``alpha = theta - phi``). Rectangle ``j`` therefore
+    contains the **whole footprint** of every trajectory of subset ``j`` at every time of
+    ``[t_{k-1}, t_k]``, and every trajectory belongs to some subset: the union of the ``m``
+    rectangles is sound, and each trajectory lies in one of them over the whole step interval
+    (checkable by its corners, by convexity). ``splits=1, frame="axis"`` reproduces
+    :func:`reachable_boxes` (to rounding).
+
+    Parameters
+    ----------
+    states : ndarray, shape (n, 4)
+        Perceived ``[p_x, p_y, v, theta]`` (m, m, m/s, rad).
+    lengths, widths : ndarray, shape (n,)
+        Footprint sizes, m (scalars broadcast).
+    n_steps : int
+        Number of steps ``K``; step ``k`` covers ``[(k-1) dt, k dt]``.
+    dt : float
+        Step length, s.
+    config : PredictionConfig
+        Obstacle model, uncertainty, :attr:`~PredictionConfig.splits`,
+        :attr:`~PredictionConfig.frame` and :attr:`~PredictionConfig.substeps`.
+
+    Returns
+    -------
+    polygons : ndarray, shape (K, n * m, 4, 2)
+        CCW rectangles, m; polygon ``i * m + j`` is subset ``j`` of obstacle ``i`` (heading at
+        ``t_p`` in the ``j``-th sub-interval of the reachable range, ascending). Vertex order in
+        the subset frame: back-right, front-right, front-left, back-left.
+    owner : ndarray of int64, shape (n * m,)
+        Obstacle index of each polygon (``repeat(arange(n), m)``).
+    """
+    states = np.ascontiguousarray(np.asarray(states, dtype=float).reshape(-1, 4))
+    n = states.shape[0]
+    m = config.splits
+    out = np.zeros((n_steps, n, m, 4, 2))
+    if n > 0 and n_steps > 0:
+        _split_polygons_kernel(
+            states,
+            np.ascontiguousarray(np.broadcast_to(np.asarray(lengths, dtype=float), (n,))),
+            np.ascontiguousarray(np.broadcast_to(np.asarray(widths, dtype=float), (n,))),
+            int(n_steps),
+            float(dt),
+            config.substeps,
+            m,
+            config.frame == "heading",
+            np.asarray(config.state_uncertainty, dtype=float),
+            float(config.v_max),
+            float(config.a_min),
+            float(config.a_max),
+            float(config.omega_max),
+            float(config.a_lat_max),
+            out,
+        )
+    owner = np.repeat(np.arange(n, dtype=np.int64), m)
+    return out.reshape(n_steps, n * m, 4, 2), owner
+
+
 # -------------------------------------------------------------------------------- long-term stage
 def _particle_positions(
-    obstacle: PerceivedObstacle, times: FloatArray
+    obstacles: Sequence[PerceivedObstacle], states: FloatArray, times: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Nominal particle centre (len(times), 2) and heading (len(times),) of one obstacle."""
-    px, py, v, th = (float(c) for c in np.asarray(obstacle.state, dtype=float))
-    v = max(v, 0.0)
-    lane = obstacle.lane
-    if lane is None:
-        pos = np.stack((px + v * np.cos(th) * times, py + v * np.sin(th) * times), axis=-1)
-        return pos, np.full(times.shape, th)
-    s0, d0 = lane.to_frenet(np.array([px, py]))
-    _, _, th_lane, _ = lane.evaluate(s0)
-    direction = 1.0 if np.cos(th - float(th_lane)) >= 0.0 else -1.0
-    s = float(s0) + direction * v * times
-    x, y, heading = lane.frenet_to_cartesian(s, np.full(times.shape, float(d0)))
-    if direction < 0.0:
-        heading = heading + np.pi
-    return np.stack((x, y), axis=-1), heading
+    """Nominal particle centres and headings of all obstacles (see the module docstring).
+
+    Parameters
+    ----------
+    obstacles : sequence of PerceivedObstacle
+        The ``n`` obstacles (their lanes).
+    states : ndarray, shape (n, 4)
+        Their perceived ``[p_x, p_y, v, theta]``.
+    times : ndarray, shape (T,)
+        Times, s.
+
+    Returns
+    -------
+    pos : ndarray, shape (n, T, 2)
+        Centres, m.
+    heading : ndarray, shape (n, T)
+        Headings, rad. Obstacles sharing a lane object are evaluated in one vectorized call.
+    """
+    n = states.shape[0]
+    v = np.maximum(states[:, 2], 0.0)
+    th = states[:, 3]
+    pos = np.empty((n, times.size, 2))
+    heading = np.empty((n, times.size))
+    # constant velocity for all, overwritten below for lane followers
+    pos[..., 0] = states[:, 0, None] + (v * np.cos(th))[:, None] * times
+    pos[..., 1] = states[:, 1, None] + (v * np.sin(th))[:, None] * times
+    heading[:] = th[:, None]
+    by_lane: dict[int, tuple[ReferenceLine, list[int]]] = {}
+    for i, o in enumerate(obstacles):
+        if o.lane is not None:
+            by_lane.setdefault(id(o.lane), (o.lane, []))[1].append(i)
+    for lane, members in by_lane.values():
+        idx = np.asarray(members)
+        s0, d0 = lane.to_frenet(states[idx, :2])  # (g,)
+        _, _, th_lane, _ = lane.evaluate(s0)
+        direction = np.where(np.cos(th[idx] - th_lane) >= 0.0, 1.0, -1.0)
+        s = s0[:, None] + (direction * v[idx])[:, None] * times
+        x, y, hd = lane.frenet_to_cartesian(s, np.broadcast_to(d0[:, None], s.shape))
+        pos[idx, :, 0] = x
+        pos[idx, :, 1] = y
+        heading[idx] = hd + np.where(direction < 0.0, np.pi, 0.0)[:, None]
+    return pos, heading
 
 
 def _swept_rectangles(
-    pos: FloatArray, heading: FloatArray, length: float, width: float
+    pos: FloatArray, heading: FloatArray, lengths: FloatArray, widths: FloatArray
 ) -> FloatArray:
-    """Rectangles covering the footprint translated from pos[k-1] to pos[k], shape (K, 4, 2)."""
-    a, b = pos[:-1], pos[1:]
+    """Rectangles covering each footprint translated from ``pos[:, k-1]`` to ``pos[:, k]``.
+
+    ``pos`` (n, T, 2), ``heading`` (n, T), ``lengths``/``widths`` (n,) in m; returns
+    (n, T - 1, 4, 2): width ``W``, length ``L + chord``, along the chord (the heading when the
+    obstacle stands).
+    """
+    a, b = pos[:, :-1], pos[:, 1:]
     chord = b - a
-    dist = np.hypot(chord[:, 0], chord[:, 1])
+    dist = np.hypot(chord[..., 0], chord[..., 1])
     moving = dist > 1e-9
-    chord_heading = np.arctan2(chord[:, 1], chord[:, 0])
-    ang = np.where(moving, chord_heading, heading[1:])
-    return rectangle_corners(0.5 * (a + b), ang, length + dist, np.full(dist.shape, width))
+    chord_heading = np.arctan2(chord[..., 1], chord[..., 0])
+    ang = np.where(moving, chord_heading, heading[:, 1:])
+    return rectangle_corners(
+        0.5 * (a + b), ang, lengths[:, None] + dist, np.broadcast_to(widths[:, None], dist.shape)
+    )
 
 
 # --------------------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class Occupancy:
-    """Predicted occupancy of all obstacles, per time step.
+    """Predicted occupancy of all obstacles, per time step, as a flat set of convex 4-gons.
 
     Parameters
     ----------
-    polygons : ndarray, shape (K, n_obs, 4, 2)
-        Convex CCW quadrilaterals, m. Entry ``[k-1, i]`` bounds obstacle ``i`` over the closed
-        interval ``[t_{k-1}, t_k]`` (``t_k = k dt``): axis-aligned reachable boxes for the first
-        :attr:`short_term_steps` steps, swept particle footprints after.
+    polygons : ndarray, shape (K, n_polygons, 4, 2)
+        Convex CCW quadrilaterals, m. Entry ``[k-1, p]`` bounds (part of) obstacle ``owner[p]``
+        over the closed interval ``[t_{k-1}, t_k]`` (``t_k = k dt``); the union of the polygons
+        of one obstacle and step bounds that obstacle over the interval. Short-term steps hold
+        the sound reachable rectangles of :func:`reachable_polygons`; long-term steps the swept
+        particle footprint, repeated on each of the obstacle's polygon slots.
     times : ndarray, shape (K,)
         End times ``t_k`` of the steps, s (relative to the perception time).
     dt : float
         Step length, s.
     short_term_steps : int
-        Number of leading steps that are sound reachable boxes.
+        Number of leading steps that are sound reachable sets.
+    owner : ndarray of int, shape (n_polygons,), optional
+        Obstacle index of each polygon, in ``0..n_obstacles-1``, each index used at least once.
+        Default ``arange(n_polygons)`` (one polygon per obstacle).
     """
 
     polygons: FloatArray
     times: FloatArray
     dt: float
     short_term_steps: int
+    owner: IntArray | None = None
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygons, dtype=float)
         if poly.ndim != 4 or poly.shape[2:] != (4, 2):
-            raise ValueError(f"polygons must have shape (K, n_obs, 4, 2), got {poly.shape}")
+            raise ValueError(f"polygons must have shape (K, n_polygons, 4, 2), got {poly.shape}")
         times = np.asarray(self.times, dtype=float)
         if times.shape != (poly.shape[0],):
             raise ValueError(f"times must have shape ({poly.shape[0]},), got {times.shape}")
@@ -377,8 +728,22 @@ class Occupancy:
             raise ValueError(
                 f"short_term_steps must be in [0, {poly.shape[0]}], got {self.short_term_steps}"
             )
+        n_poly = poly.shape[1]
+        if self.owner is None:
+            owner = np.arange(n_poly, dtype=np.int64)
+        else:
+            raw = np.asarray(self.owner)
+            if raw.shape != (n_poly,) or (n_poly and not np.issubdtype(raw.dtype, np.integer)):
+                raise ValueError(
+                    f"owner must be an integer array of shape ({n_poly},), got {raw.shape} "
+                    f"{raw.dtype}"
+                )
+            owner = raw.astype(np.int64)
+            if n_poly and (owner.min() < 0 or np.unique(owner).size != int(owner.max()) + 1):
+                raise ValueError("owner must use every obstacle index 0..n_obstacles-1")
         object.__setattr__(self, "polygons", poly)
         object.__setattr__(self, "times", times)
+        object.__setattr__(self, "owner", owner)
 
     @property
     def n_steps(self) -> int:
@@ -386,9 +751,21 @@ class Occupancy:
         return int(self.polygons.shape[0])
 
     @property
+    def n_polygons(self) -> int:
+        """Number of polygons per step (a multiple of :attr:`n_obstacles` from :func:`predict`)."""
+        return int(self.polygons.shape[1])
+
+    @property
     def n_obstacles(self) -> int:
         """Number of obstacles."""
-        return int(self.polygons.shape[1])
+        owner = self._owner
+        return int(owner.max()) + 1 if owner.size else 0
+
+    @property
+    def _owner(self) -> IntArray:
+        owner = self.owner
+        assert owner is not None  # set in __post_init__
+        return owner
 
     def interval(self, k: int) -> tuple[float, float]:
         """The time interval ``[t_{k-1}, t_k]`` (s) covered by step ``k`` (1-based)."""
@@ -400,9 +777,48 @@ class Occupancy:
             raise ValueError(f"step k must be in 1..{self.n_steps}, got {k}")
 
     def at(self, k: int) -> FloatArray:
-        """Polygons of step ``k`` (1-based), shape (n_obs, 4, 2), covering ``[t_{k-1}, t_k]``."""
+        """Polygons of step ``k`` (1-based), shape (n_polygons, 4, 2), covering
+        ``[t_{k-1}, t_k]``; their owners are :attr:`owner`."""
         self._check_step(k)
         return self.polygons[k - 1]
+
+    def of_obstacle(self, i: int) -> FloatArray:
+        """Polygons of obstacle ``i`` at every step, shape (K, n_i, 4, 2)."""
+        if not 0 <= i < self.n_obstacles:
+            raise ValueError(f"obstacle index must be in 0..{self.n_obstacles - 1}, got {i}")
+        return self.polygons[:, self._owner == i]
+
+    def select(self, obstacles: Sequence[int]) -> Occupancy:
+        """The occupancy of a subset of the obstacles, renumbered ``0..len(obstacles)-1``.
+
+        Parameters
+        ----------
+        obstacles : sequence of int
+            Distinct obstacle indices to keep; new index ``r`` is ``obstacles[r]``.
+
+        Returns
+        -------
+        Occupancy
+            Same steps, only the polygons of the kept obstacles (the replacement of the former
+            ``occupancy.polygons[:, keep]``).
+        """
+        keep = np.asarray(obstacles, dtype=np.int64).reshape(-1)
+        if np.unique(keep).size != keep.size or np.any((keep < 0) | (keep >= self.n_obstacles)):
+            raise ValueError(
+                f"obstacles must be distinct indices in 0..{self.n_obstacles - 1}, got {keep}"
+            )
+        new_index = np.full(self.n_obstacles, -1, dtype=np.int64)
+        new_index[keep] = np.arange(keep.size)
+        mapped = new_index[self._owner]
+        cols = np.flatnonzero(mapped >= 0)
+        order = cols[np.argsort(mapped[cols], kind="stable")]
+        return Occupancy(
+            polygons=self.polygons[:, order],
+            times=self.times,
+            dt=self.dt,
+            short_term_steps=self.short_term_steps,
+            owner=mapped[order],
+        )
 
     def union(self, t0: float, t1: float) -> FloatArray:
         """Polygons of every step whose interval meets ``[t0, t1]``.
@@ -414,16 +830,98 @@ class Occupancy:
 
         Returns
         -------
-        ndarray, shape (m, 4, 2)
-            Their union bounds every obstacle over ``[t0, t1] ∩ [0, t_K]``; ``m`` is
-            ``n_obs`` times the number of such steps (0 when there is none).
+        ndarray, shape (q, 4, 2)
+            Their union bounds every obstacle over ``[t0, t1] ∩ [0, t_K]``; ``q`` is
+            ``n_polygons`` times the number of such steps (0 when there is none), step-major;
+            their owners are :meth:`union_owner` ``(t0, t1)``.
         """
+        return self.polygons[self._steps_meeting(t0, t1)].reshape(-1, 4, 2)
+
+    def union_owner(self, t0: float, t1: float) -> IntArray:
+        """Obstacle index of each polygon of :meth:`union` ``(t0, t1)``, shape (q,)."""
+        n_meet = int(np.count_nonzero(self._steps_meeting(t0, t1)))
+        return np.tile(self._owner, n_meet)
+
+    def obstacle_hulls(self, t0: float, t1: float) -> list[FloatArray]:
+        """One convex polygon per obstacle bounding it over a time window.
+
+        Parameters
+        ----------
+        t0, t1 : float
+            Time window, s, relative to the perception time, ``t0 <= t1``.
+
+        Returns
+        -------
+        list of ndarray, shape (k_i, 2)
+            Entry ``i``: the CCW vertices (no repeated or collinear ones) of the convex hull of
+            all polygons of obstacle ``i`` in the steps whose interval meets ``[t0, t1]`` (those
+            of :meth:`union`), m. It contains each of them, so it bounds obstacle ``i`` over
+            ``[t0, t1] ∩ [0, t_K]`` with a single convex obstacle (for IRIS, whose cost grows with
+            the number of obstacles), at the price of the area between the steps' polygons.
+            ``k_i >= 3`` unless the polygons are degenerate (1 or 2 rows: a point or a segment);
+            ``k_i = 0`` when no step meets the window.
+        """
+        polys = self.polygons[self._steps_meeting(t0, t1)]  # (s, n_polygons, 4, 2)
+        owner = self._owner
+        return [_convex_hull(polys[:, owner == i].reshape(-1, 2)) for i in range(self.n_obstacles)]
+
+    def _steps_meeting(self, t0: float, t1: float) -> NDArray[np.bool_]:
         if t1 < t0:
             raise ValueError(f"need t0 <= t1, got t0={t0!r}, t1={t1!r}")
         eps = 1e-9 * max(1.0, self.dt)
         start = self.times - self.dt
-        mask = (start <= t1 + eps) & (self.times >= t0 - eps)
-        return self.polygons[mask].reshape(-1, 4, 2)
+        return (start <= t1 + eps) & (self.times >= t0 - eps)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    """z-component of ``(a - o) x (b - o)`` for 2-vectors (> 0: ``o, a, b`` turn left)."""
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+@nb.njit(cache=True, nogil=True)
+def _hull_chain(pts: FloatArray) -> FloatArray:
+    """Andrew's monotone chain on points sorted by ``(x, y)`` without duplicates, (p, 2), p >= 3.
+
+    Returns the CCW hull vertices (collinear ones dropped), or the two extreme points when all
+    points are collinear.
+    """
+    p = pts.shape[0]
+    hull = np.empty((2 * p, 2))
+    h = 0
+    for i in range(p):  # lower chain, left to right
+        while h >= 2 and _cross(hull[h - 2], hull[h - 1], pts[i]) <= 0.0:
+            h -= 1
+        hull[h] = pts[i]
+        h += 1
+    lower = h + 1
+    for i in range(p - 2, -1, -1):  # upper chain, right to left
+        while h >= lower and _cross(hull[h - 2], hull[h - 1], pts[i]) <= 0.0:
+            h -= 1
+        hull[h] = pts[i]
+        h += 1
+    h -= 1  # the last point repeats the first
+    if h < 3:
+        out = np.empty((2, 2))
+        out[0] = pts[0]
+        out[1] = pts[p - 1]
+        return out
+    return hull[:h].copy()
+
+
+def _convex_hull(points: FloatArray) -> FloatArray:
+    """CCW convex hull (k, 2) of points (p, 2): 0, 1 or 2 rows when degenerate."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        return np.zeros((0, 2))
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    pts = pts[order]
+    keep = np.ones(pts.shape[0], dtype=bool)
+    keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
+    pts = np.ascontiguousarray(pts[keep])
+    if pts.shape[0] <= 2:
+        return pts
+    return _hull_chain(pts)
 
 
 def predict(
@@ -448,8 +946,10 @@ def predict(
     Returns
     -------
     Occupancy
-        ``K`` steps; the first ``min(K, round(short_term_horizon / dt))`` are sound reachable
-        boxes, the rest swept long-term particle footprints.
+        ``K`` steps and ``n_obstacles * config.splits`` polygons per step (obstacle ``i`` owns
+        polygons ``i*m .. i*m + m - 1``); the first ``min(K, round(short_term_horizon / dt))``
+        steps are the sound reachable rectangles of :func:`reachable_polygons`, the rest the
+        swept long-term particle footprint (repeated on the obstacle's ``m`` slots).
     """
     cfg = PredictionConfig() if config is None else config
     if not np.isfinite(dt) or dt <= 0.0:
@@ -460,21 +960,24 @@ def predict(
     n_short = min(n_steps, int(np.floor(cfg.short_term_horizon / dt + 1e-9)))
     obs = list(obstacles)
     n = len(obs)
-    polygons = np.zeros((n_steps, n, 4, 2))
+    m = cfg.splits
+    polygons = np.zeros((n_steps, n * m, 4, 2))
+    owner = np.repeat(np.arange(n, dtype=np.int64), m)
     times = (dt * np.arange(1, n_steps + 1)).astype(np.float64)
     if n > 0 and n_steps > 0:
         states = np.stack([np.asarray(o.state, dtype=float).reshape(4) for o in obs])
         lengths = np.array([float(o.length) for o in obs])
         widths = np.array([float(o.width) for o in obs])
         if n_short > 0:
-            lo, hi = reachable_boxes(states, lengths, widths, n_short, dt, cfg)
-            polygons[:n_short] = box_polygon(lo, hi)
+            polygons[:n_short], _ = reachable_polygons(states, lengths, widths, n_short, dt, cfg)
         if n_steps > n_short:
             t_long = (dt * np.arange(n_short, n_steps + 1)).astype(np.float64)
-            for i, o in enumerate(obs):
-                pos, heading = _particle_positions(o, t_long)
-                polygons[n_short:, i] = _swept_rectangles(pos, heading, lengths[i], widths[i])
-    return Occupancy(polygons=polygons, times=times, dt=float(dt), short_term_steps=n_short)
+            pos, heading = _particle_positions(obs, states, t_long)
+            swept = _swept_rectangles(pos, heading, lengths, widths)  # (n, K - n_short, 4, 2)
+            polygons[n_short:] = np.repeat(swept.transpose(1, 0, 2, 3), m, axis=1)
+    return Occupancy(
+        polygons=polygons, times=times, dt=float(dt), short_term_steps=n_short, owner=owner
+    )
 
 
 # ------------------------------------------------------------------------------------ validation
@@ -487,7 +990,9 @@ def sample_obstacle_model(
     switch_dt: float = 0.02,
     fine_dt: float = 1e-3,
 ) -> tuple[FloatArray, FloatArray]:
-    """Monte-Carlo trajectories of the short-term obstacle model, to check :func:`reachable_boxes`.
+    """Monte-Carlo trajectories of the short-term obstacle model, to check the short-term bounds.
+
+    Used to validate :func:`reachable_boxes` and :func:`reachable_polygons` (tests, benchmark).
 
     Initial states are drawn in the uncertainty box around ``state`` (half of them at its
     vertices, where the extremes of the reachable set start); controls are piecewise constant,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safe_tube_env.dynamics import KinematicBicycle
@@ -30,7 +30,8 @@ def test_quintic_boundary_conditions_batched() -> None:
     rng = np.random.default_rng(0)
     b = rng.normal(size=(7, 6))
     T = rng.uniform(1.0, 5.0, size=7)
-    c = quintic_coefficients(*b.T, T)
+    x0, v0, a0, x1, v1, a1 = b.T
+    c = quintic_coefficients(x0, v0, a0, x1, v1, a1, T)
     assert c.shape == (7, 6)
     for r, (i0, i1) in enumerate(((0, 3), (1, 4), (2, 5))):
         np.testing.assert_allclose(polyval(c, 0.0, r), b[:, i0], atol=1e-12)
@@ -63,6 +64,9 @@ def test_quartic_boundary_conditions_and_jerk_cost() -> None:
 def test_round_trip(
     s: float, d: float, s_dot: float, s_ddot: float, d_dot: float, d_ddot: float
 ) -> None:
+    # at a segment boundary the reference curvature jumps, so d_ddot (which depends on it) is
+    # one-sided: a point within rounding of a knot may project onto the other side of it
+    assume(min(abs(s - knot) for knot in (30.0, 70.0, 95.0)) > 1e-6)
     c = frenet_to_cartesian(CURVY, s, s_dot, s_ddot, d, d_dot, d_ddot)
     back = cartesian_to_frenet(CURVY, c.x, c.y, c.theta, c.v, c.a, c.kappa)
     got = back.as_array()

@@ -93,8 +93,8 @@ def test_curved_road_follows_curve_in_closed_loop() -> None:
         assert np.all(np.cos(plan.theta - th_ref) > np.cos(0.15))
         assert np.all(np.abs(plan.d) <= 0.3 + 1e-9)  # never drifts out of the lane
         ego = plan.frenet_state(5)
-    assert ego.s > 140.0  # through the whole 120 m arc
-    assert abs(ego.d) < 0.05  # converged to the lane centre
+    assert float(ego.s) > 140.0  # through the whole 120 m arc
+    assert abs(float(ego.d)) < 0.05  # converged to the lane centre
     assert ego.s_dot == pytest.approx(15.0, abs=0.1)
 
 
@@ -193,3 +193,63 @@ def test_fused_kernel_matches_numpy_reference() -> None:
     )
     np.testing.assert_array_equal(reason, expected)
     assert len(set(reason.tolist())) >= 3  # several rejection reasons exercised
+
+
+def test_collision_kernel_matches_brute_force_on_split_occupancy() -> None:
+    from safe_tube_env.planning.frenet_planner import _occupancy_arrays, collision_and_clearance
+
+    rng = np.random.default_rng(8)
+    obs = [
+        PerceivedObstacle(np.array([25.0, 0.0, 8.0, 0.0]), 5.0, 2.0, STRAIGHT),
+        PerceivedObstacle(np.array([40.0, 4.0, 0.0, 0.3]), 4.5, 1.8, None),
+        PerceivedObstacle(np.array([60.0, -12.0, 6.0, np.pi / 2]), 4.5, 1.8, None),
+        PerceivedObstacle(np.array([8.0, 3.5, 12.0, -0.1]), 5.0, 2.0, None),
+    ]
+    occ = predict(obs, 4.0, 0.1)
+    # interleave the owners, to exercise the kernel's grouping by obstacle
+    perm = rng.permutation(occ.n_polygons)
+    assert occ.owner is not None
+    mixed = Occupancy(
+        occ.polygons[:, perm], occ.times, occ.dt, occ.short_term_steps, owner=occ.owner[perm]
+    )
+    n, n_t = 400, 41
+    t = 0.1 * np.arange(n_t)
+    x = rng.uniform(-10.0, 50.0, (n, 1)) + rng.uniform(0.0, 20.0, (n, 1)) * t
+    y = np.broadcast_to(rng.uniform(-6.0, 10.0, (n, 1)), (n, n_t)).copy()
+    theta = np.broadcast_to(rng.uniform(-0.3, 0.3, (n, 1)), (n, n_t)).copy()
+    arr = _occupancy_arrays(mixed, 0.1)
+    assert arr.group_start[0, -1] == occ.n_polygons  # short term: all distinct rectangles
+    assert arr.group_start[-1, -1] == len(obs)  # long term: one footprint per obstacle
+    collide, s_obs = collision_and_clearance(
+        x,
+        y,
+        theta,
+        np.ones(n, dtype=np.bool_),
+        2.5,
+        1.0,
+        arr.polygons,
+        arr.normals,
+        arr.centres,
+        arr.radii,
+        arr.group_start,
+        arr.group_centre,
+        arr.group_radius,
+        arr.group_spread,
+        0.0,
+        0.5,
+    )
+    # brute force with the batched SAT of geometry.shapes on the original occupancy
+    fp = rectangle_corners(np.stack((x, y), -1), theta, 5.0, 2.0)  # (n, n_t, 4, 2)
+    hit = np.zeros(n, dtype=bool)
+    cost = np.zeros(n)
+    for k in range(1, n_t):
+        for step in (k, k + 1):
+            if step <= occ.n_steps:
+                hit |= polygons_overlap(fp[:, k, None], occ.at(step)[None]).any(axis=1)
+        centres = occ.at(k).mean(axis=1)
+        dist = np.linalg.norm(np.stack((x[:, k], y[:, k]), -1)[:, None] - centres[None], axis=-1)
+        cost += 1.0 / np.maximum(dist.min(axis=1), 0.5)
+    np.testing.assert_array_equal(collide, hit)
+    # the kernel stops at the first hit: the cost is only defined for collision-free candidates
+    np.testing.assert_allclose(s_obs[~hit], cost[~hit], rtol=1e-12)
+    assert 0 < hit.sum() < n

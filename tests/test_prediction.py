@@ -1,4 +1,5 @@
-"""Tests of the two-stage prediction: soundness (Monte Carlo), exact interval helpers, Occupancy."""
+"""Tests of the two-stage prediction: soundness (Monte Carlo), tightness, exact interval helpers,
+the Occupancy container and its per-obstacle hulls."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import ConvexHull
 
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle
@@ -17,10 +19,33 @@ from safe_tube_env.prediction import (
     interval_cos,
     predict,
     reachable_boxes,
+    reachable_polygons,
     sample_obstacle_model,
 )
 
 DT = 0.1
+
+
+def _inside(pts: np.ndarray, poly: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Whether points (..., 2) lie in the CCW convex polygon (v, 2), ``tol`` m outside allowed."""
+    edge = np.roll(poly, -1, axis=0) - poly
+    normal = np.stack((edge[:, 1], -edge[:, 0]), axis=-1)  # outward for CCW
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    dist = pts @ normal.T - np.einsum("ed,ed->e", poly, normal)
+    return np.all(dist <= tol, axis=-1)
+
+
+def _union_area(polys: np.ndarray, res: float = 0.02) -> float:
+    """Area of a union of convex CCW polygons (p, v, 2), m², by counting ``res`` grid cells."""
+    lo = polys.reshape(-1, 2).min(axis=0)
+    hi = polys.reshape(-1, 2).max(axis=0)
+    xs = np.arange(lo[0] + 0.5 * res, hi[0], res)
+    ys = np.arange(lo[1] + 0.5 * res, hi[1], res)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+    hit = np.zeros(grid.shape[:2], dtype=bool)
+    for poly in polys:
+        hit |= _inside(grid, poly, tol=0.0)
+    return float(hit.sum()) * res * res
 
 
 def _check_soundness(state: np.ndarray, cfg: PredictionConfig, n_traj: int, seed: int) -> float:
@@ -54,6 +79,158 @@ def _check_soundness(state: np.ndarray, cfg: PredictionConfig, n_traj: int, seed
 )
 def test_short_term_boxes_are_sound_monte_carlo(state: np.ndarray, cfg: PredictionConfig) -> None:
     assert _check_soundness(state, cfg, n_traj=700, seed=1) == 1.0
+
+
+def _check_polygon_soundness(
+    state: np.ndarray, cfg: PredictionConfig, n_traj: int, seed: int, shrink: float = 1.0
+) -> tuple[float, float]:
+    """Fractions of trajectories sound at every step for the split polygons.
+
+    ``any``: at each step some polygon of the step contains the four footprint corners at every
+    1 ms sample of the step interval (so, by convexity, the footprint over the interval). ``own``:
+    the polygon of the trajectory's own heading subset does, the subset being recomputed from the
+    documented partition (heading at the middle of the step, ``Th = theta0 +- (unc + omega_max
+    t)``; only for ``a_lat_max = inf``, else reported as 1). ``shrink < 1`` scales the polygons
+    about their centroids, to show that the check detects a bound that is too small.
+    """
+    length, width = 4.8, 1.9
+    n_steps = 5
+    polys, owner = reachable_polygons(state[None], length, width, n_steps, DT, cfg)
+    assert polys.shape == (n_steps, cfg.splits, 4, 2)
+    np.testing.assert_array_equal(owner, np.zeros(cfg.splits, dtype=np.int64))
+    centre = polys.mean(axis=2, keepdims=True)
+    polys = centre + shrink * (polys - centre)
+    times, traj = sample_obstacle_model(
+        state, n_traj, n_steps * DT, cfg, np.random.default_rng(seed), switch_dt=0.01
+    )
+    corners = rectangle_corners(traj[..., :2], traj[..., 3], length, width)  # (n, n_t, 4, 2)
+    ok_any = np.ones(n_traj, dtype=bool)
+    ok_own = np.ones(n_traj, dtype=bool)
+    unc = cfg.state_uncertainty[3]
+    for k in range(1, n_steps + 1):
+        in_step = (times >= (k - 1) * DT - 1e-12) & (times <= k * DT + 1e-12)
+        pts = corners[:, in_step].reshape(n_traj, -1, 2)
+        inside = np.stack([_inside(pts, poly).all(axis=1) for poly in polys[k - 1]], axis=1)
+        ok_any &= inside.any(axis=1)
+        if np.isinf(cfg.a_lat_max):
+            t_p = (k - 1) * DT + np.ceil(cfg.substeps / 2) * DT / cfg.substeps
+            theta_p = traj[:, int(np.argmin(np.abs(times - t_p))), 3]
+            lo = state[3] - unc - cfg.omega_max * t_p
+            sub_width = 2.0 * (unc + cfg.omega_max * t_p) / cfg.splits
+            j = np.clip(np.floor((theta_p - lo) / sub_width).astype(int), 0, cfg.splits - 1)
+            ok_own &= inside[np.arange(n_traj), j]
+    return float(ok_any.mean()), float(ok_own.mean())
+
+
+@pytest.mark.parametrize(
+    ("state", "cfg"),
+    [
+        (np.array([3.0, -1.0, 10.0, 0.3]), PredictionConfig()),
+        (np.array([0.0, 0.0, 1.0, np.pi - 0.05]), PredictionConfig()),  # stops, heading wraps
+        (np.array([0.0, 0.0, 4.0, 0.5]), PredictionConfig(omega_max=1.2)),  # wide heading fan
+        (  # heading nearly unknown: subsets of about 1 rad, the whole circle covered
+            np.array([1.0, 2.0, 6.0, -2.0]),
+            PredictionConfig(state_uncertainty=(0.3, 0.1, 0.5, 2.5), omega_max=2.0),
+        ),
+        (np.array([2.0, 1.0, 10.0, np.pi / 4]), PredictionConfig(splits=3, frame="axis")),
+        (
+            np.array([0.0, 0.0, 12.0, -1.2]),
+            PredictionConfig(omega_max=1.2, a_lat_max=4.0, v_max=12.5, a_min=-3.0, a_max=2.0),
+        ),
+    ],
+)
+def test_split_polygons_are_sound_monte_carlo(state: np.ndarray, cfg: PredictionConfig) -> None:
+    # the claim of reachable_polygons: every trajectory stays, over each whole step interval, in
+    # the rectangle of its own heading subset (hence in the union)
+    assert _check_polygon_soundness(state, cfg, n_traj=600, seed=2) == (1.0, 1.0)
+
+
+def test_soundness_check_detects_a_slightly_small_bound() -> None:
+    # the Monte-Carlo check has the power to fail: polygons shrunk by 1 % about their centroids
+    # lose trajectories (about 4 % of them), so the sides of the bound are nearly tight
+    state = np.array([3.0, -1.0, 10.0, 0.3])
+    ok_any, ok_own = _check_polygon_soundness(state, PredictionConfig(), 600, seed=2, shrink=0.99)
+    assert ok_any < 0.99 and ok_own < 0.99
+
+
+@pytest.mark.parametrize("heading", [0.0, np.pi / 4])
+def test_split_polygons_meet_tightness_goal(heading: float) -> None:
+    # union area of the step-5 polygons ([0.4, 0.5] s) over the area of the convex hull of the
+    # sampled footprints in that interval, car at 10 m/s, default (paper-level) noise. The samples
+    # lie in the reachable set, so their hull only grows with the sample size: with 2000
+    # trajectories the ratio is an upper estimate of the benchmark's 10^4-sample value (1.11 /
+    # 1.13 at 0° / 45°, benchmarks/results/prediction_soundness.md). The threshold is the
+    # issue's goal, 1.15; the 2 cm raster's area error is below 0.2 %.
+    state = np.array([0.0, 0.0, 10.0, heading])
+    cfg = PredictionConfig()
+    polys, _ = reachable_polygons(state[None], 5.0, 2.0, 5, DT, cfg)
+    times, traj = sample_obstacle_model(
+        state, 2000, 0.5, cfg, np.random.default_rng(11), switch_dt=0.01
+    )
+    sel = times >= 0.4 - 1e-12
+    pts = rectangle_corners(traj[:, sel, :2], traj[:, sel, 3], 5.0, 2.0).reshape(-1, 2)
+    hull = ConvexHull(pts[ConvexHull(pts).vertices]).volume
+    ratio = _union_area(polys[4]) / hull
+    assert 1.0 < ratio <= 1.15
+    # the single axis-aligned box of the same model is far looser (1.41 / 1.96)
+    box, _ = reachable_polygons(
+        state[None], 5.0, 2.0, 5, DT, PredictionConfig(splits=1, frame="axis")
+    )
+    assert _union_area(box[4]) / hull > 1.35
+
+
+def test_single_axis_split_reproduces_reachable_boxes() -> None:
+    rng = np.random.default_rng(4)
+    states = np.column_stack(
+        (
+            rng.uniform(-20.0, 20.0, 6),
+            rng.uniform(-5.0, 5.0, 6),
+            rng.uniform(0.0, 25.0, 6),
+            rng.uniform(-np.pi, np.pi, 6),
+        )
+    )
+    lengths, widths = rng.uniform(3.5, 6.0, 6), rng.uniform(1.6, 2.2, 6)
+    for base in (PredictionConfig(), PredictionConfig(a_lat_max=3.0, omega_max=1.0, substeps=7)):
+        cfg = PredictionConfig(
+            splits=1,
+            frame="axis",
+            a_lat_max=base.a_lat_max,
+            omega_max=base.omega_max,
+            substeps=base.substeps,
+        )
+        polys, owner = reachable_polygons(states, lengths, widths, 5, DT, cfg)
+        lo, hi = reachable_boxes(states, lengths, widths, 5, DT, cfg)
+        corners = np.stack(
+            (
+                lo,
+                np.stack((hi[..., 0], lo[..., 1]), -1),
+                hi,
+                np.stack((lo[..., 0], hi[..., 1]), -1),
+            ),
+            axis=-2,
+        )  # CCW from the lower-left corner, (K, n, 4, 2)
+        np.testing.assert_allclose(polys, corners, atol=1e-9)
+        np.testing.assert_array_equal(owner, np.arange(6))
+
+
+def test_split_polygons_are_ccw_rectangles_along_their_subset_heading() -> None:
+    state = np.array([0.0, 0.0, 10.0, 0.4])
+    cfg = PredictionConfig()
+    polys, _ = reachable_polygons(state[None], 5.0, 2.0, 5, DT, cfg)
+    edges = np.roll(polys, -1, axis=-2) - polys
+    cross = edges[..., 0] * np.roll(edges, -1, axis=-2)[..., 1] - (
+        edges[..., 1] * np.roll(edges, -1, axis=-2)[..., 0]
+    )
+    assert np.all(cross > 0.0)  # CCW, convex
+    dots = np.einsum("...d,...d->...", edges, np.roll(edges, -1, axis=-2))
+    np.testing.assert_allclose(dots, 0.0, atol=1e-9)  # right angles
+    # first edge (back-right to front-right) points along the middle of the subset's headings
+    axis_angle = np.arctan2(edges[..., 0, 1], edges[..., 0, 0])  # (K, m)
+    t_p = (np.arange(1, 6) - 0.5) * DT
+    half = 0.1 + cfg.omega_max * t_p
+    m = cfg.splits
+    mids = state[3] - half[:, None] + (2 * np.arange(m) + 1)[None, :] * half[:, None] / m
+    np.testing.assert_allclose(axis_angle, mids, atol=1e-9)
 
 
 def test_boxes_are_tight_against_sampled_extent() -> None:
@@ -110,23 +287,40 @@ def test_predict_shapes_and_stages() -> None:
         PerceivedObstacle(np.array([30.0, -20.0, 5.0, np.pi / 2]), 4.5, 1.8, None),
     ]
     occ = predict(obs, horizon=3.0, dt=DT)
-    assert occ.polygons.shape == (30, 2, 4, 2)
+    m = PredictionConfig().splits
+    assert occ.polygons.shape == (30, 2 * m, 4, 2)
+    assert occ.n_obstacles == 2 and occ.n_polygons == 2 * m
+    np.testing.assert_array_equal(occ.owner, np.repeat([0, 1], m))
     assert occ.short_term_steps == 5
     np.testing.assert_allclose(occ.times, DT * np.arange(1, 31))
-    assert occ.at(1).shape == (2, 4, 2)
+    assert occ.at(1).shape == (2 * m, 4, 2)
+    assert occ.of_obstacle(1).shape == (30, m, 4, 2)
     assert occ.interval(3) == pytest.approx((0.2, 0.3))
-    # short-term polygons are axis-aligned boxes
-    box = occ.at(5)[0]
+    # the short-term stage is reachable_polygons of the perceived states
+    states = np.stack([o.state for o in obs])
+    expected, _ = reachable_polygons(states, [5.0, 4.5], [2.0, 1.8], 5, DT, PredictionConfig())
+    np.testing.assert_array_equal(occ.polygons[:5], expected)
+    # with splits=1, frame="axis" the short-term polygons are the axis-aligned boxes
+    occ1 = predict(obs, horizon=3.0, dt=DT, config=PredictionConfig(splits=1, frame="axis"))
+    assert occ1.polygons.shape == (30, 2, 4, 2)
+    box = occ1.at(5)[0]
     assert np.allclose(box[0, 1], box[1, 1]) and np.allclose(box[1, 0], box[2, 0])
+    cfg1 = PredictionConfig(splits=1, frame="axis")
+    lo, hi = reachable_boxes(states, np.array([5.0, 4.5]), np.array([2.0, 1.8]), 5, DT, cfg1)
+    np.testing.assert_allclose(occ1.polygons[:5].min(axis=2), lo, atol=1e-9)
+    np.testing.assert_allclose(occ1.polygons[:5].max(axis=2), hi, atol=1e-9)
+    # long term: the particle footprint, the same on all m slots of an obstacle
+    np.testing.assert_array_equal(occ.of_obstacle(0)[5:], occ.of_obstacle(0)[5:, :1].repeat(m, 1))
+    np.testing.assert_array_equal(occ.polygons[5:, ::m], occ1.polygons[5:])
     # lane follower keeps its lateral offset (0.3) and moves at 8 m/s along the lane
-    last = occ.at(30)[0]
+    last = occ.of_obstacle(0)[29, 0]
     centre = last.mean(axis=0)
     assert centre[1] == pytest.approx(0.3, abs=1e-9)
     assert centre[0] == pytest.approx(10.0 + 8.0 * 2.95, abs=1e-6)
     # swept footprint covers the motion of the step: length 5 + 0.8
     assert np.ptp(last[:, 0]) == pytest.approx(5.8, abs=1e-9)
     # constant-velocity car goes straight north
-    cv = occ.at(30)[1].mean(axis=0)
+    cv = occ.of_obstacle(1)[29, 0].mean(axis=0)
     assert cv == pytest.approx([30.0, -20.0 + 5.0 * 2.95], abs=1e-6)
 
 
@@ -145,10 +339,12 @@ def test_long_term_follows_curved_lane() -> None:
 def test_union_and_empty() -> None:
     obs = [PerceivedObstacle(np.array([0.0, 0.0, 5.0, 0.0]), 4.0, 2.0)]
     occ = predict(obs, horizon=1.0, dt=DT)
+    m = occ.n_polygons
     u = occ.union(0.0, 0.25)  # steps [0, .1], [.1, .2], [.2, .3]
-    assert u.shape == (3, 4, 2)
-    np.testing.assert_array_equal(u, occ.polygons[:3, 0])
-    assert occ.union(0.3, 0.3).shape == (2, 4, 2)  # both steps that contain t = 0.3
+    assert u.shape == (3 * m, 4, 2)
+    np.testing.assert_array_equal(u, occ.polygons[:3].reshape(-1, 4, 2))
+    np.testing.assert_array_equal(occ.union_owner(0.0, 0.25), np.zeros(3 * m))
+    assert occ.union(0.3, 0.3).shape == (2 * m, 4, 2)  # both steps that contain t = 0.3
     assert occ.union(5.0, 6.0).shape == (0, 4, 2)
     with pytest.raises(ValueError, match="t0 <= t1"):
         occ.union(1.0, 0.5)
@@ -156,8 +352,75 @@ def test_union_and_empty() -> None:
     assert empty.polygons.shape == (40, 0, 4, 2)
     assert empty.union(0.0, 0.25).shape == (0, 4, 2)
     assert empty.n_obstacles == 0
+    assert empty.obstacle_hulls(0.0, 0.5) == []
     with pytest.raises(ValueError, match="step k"):
         empty.at(0)
+
+
+def test_select_and_owner_validation() -> None:
+    obs = [
+        PerceivedObstacle(np.array([0.0, 0.0, 5.0, 0.0]), 4.0, 2.0),
+        PerceivedObstacle(np.array([20.0, 3.0, 8.0, 0.2]), 4.5, 1.8),
+        PerceivedObstacle(np.array([-10.0, -3.0, 0.0, 1.0]), 5.0, 2.0),
+    ]
+    occ = predict(obs, horizon=1.0, dt=DT)
+    sub = occ.select([2, 0])
+    assert sub.n_obstacles == 2
+    np.testing.assert_array_equal(sub.of_obstacle(0), occ.of_obstacle(2))
+    np.testing.assert_array_equal(sub.of_obstacle(1), occ.of_obstacle(0))
+    with pytest.raises(ValueError, match="distinct"):
+        occ.select([1, 1])
+    with pytest.raises(ValueError, match="every obstacle index"):
+        Occupancy(np.zeros((1, 2, 4, 2)), np.ones(1), 0.1, 0, owner=np.array([0, 2]))
+    with pytest.raises(ValueError, match="owner"):
+        Occupancy(np.zeros((1, 2, 4, 2)), np.ones(1), 0.1, 0, owner=np.array([0.0, 1.0]))
+
+
+def _turns(hull: np.ndarray) -> np.ndarray:
+    """Cross products of consecutive edges of a closed polygon (> 0: strictly convex CCW)."""
+    e = np.roll(hull, -1, axis=0) - hull
+    f = np.roll(e, -1, axis=0)
+    return e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+
+
+def test_obstacle_hulls_contain_every_polygon_and_are_convex() -> None:
+    lane = ReferenceLine([Segment(30.0), Segment(60.0, curvature=1.0 / 30.0)])
+    x, y, th = lane.frenet_to_cartesian(25.0, 0.5)
+    obs = [
+        PerceivedObstacle(np.array([float(x), float(y), 12.0, float(th)]), 5.0, 2.0, lane),
+        PerceivedObstacle(np.array([30.0, -20.0, 5.0, np.pi / 2]), 4.5, 1.8, None),
+        PerceivedObstacle(np.array([-5.0, 4.0, 0.0, 2.5]), 4.0, 1.8, None),  # standing
+    ]
+    occ = predict(obs, horizon=2.0, dt=DT)
+    for t0, t1 in ((0.0, 0.0), (0.0, 0.25), (0.0, 0.5), (0.35, 1.5), (1.95, 3.0)):
+        hulls = occ.obstacle_hulls(t0, t1)
+        polys, own = occ.union(t0, t1), occ.union_owner(t0, t1)
+        assert len(hulls) == 3
+        for i, hull in enumerate(hulls):
+            pts = polys[own == i].reshape(-1, 2)
+            assert hull.ndim == 2 and hull.shape[1] == 2 and hull.shape[0] >= 3
+            assert np.all(_turns(hull) > 0.0)  # convex, CCW, no collinear vertex
+            assert np.all(_inside(pts, hull, tol=1e-9))  # contains every polygon
+            # and is the smallest such polygon: its vertices are polygon vertices, its area
+            # is qhull's hull area of the points
+            assert np.all(np.min(np.linalg.norm(hull[:, None] - pts[None], axis=-1), axis=1) == 0)
+            assert _hull_area(hull) == pytest.approx(ConvexHull(pts).volume, rel=1e-9)
+    # no step meets the window: empty hulls
+    assert all(h.shape == (0, 2) for h in occ.obstacle_hulls(5.0, 6.0))
+    # degenerate polygons: a point and a segment
+    pts = np.zeros((1, 3, 4, 2))
+    pts[0, 0] = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+    pts[0, 1] = [2.0, 2.0]
+    pts[0, 2] = [[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [0.5, 0.5]]
+    deg = Occupancy(pts, np.array([0.1]), 0.1, 1).obstacle_hulls(0.0, 0.1)
+    np.testing.assert_array_equal(deg[0], [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(deg[1], [[2.0, 2.0]])
+    np.testing.assert_array_equal(deg[2], [[0.0, 0.0], [2.0, 2.0]])
+
+
+def _hull_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def test_config_validation() -> None:
@@ -167,6 +430,10 @@ def test_config_validation() -> None:
         PredictionConfig(a_min=2.0, a_max=1.0)
     with pytest.raises(ValueError, match="substeps"):
         PredictionConfig(substeps=0)
+    with pytest.raises(ValueError, match="splits"):
+        PredictionConfig(splits=0)
+    with pytest.raises(ValueError, match="frame"):
+        PredictionConfig(frame="body")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="dt"):
         predict([], horizon=1.0, dt=0.0)
     with pytest.raises(ValueError, match="shape"):

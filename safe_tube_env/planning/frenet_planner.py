@@ -13,8 +13,9 @@ of the road and offsets sampled across it, plus the current offset) and longitud
 The polynomials are evaluated with precomputed power bases (one matrix product per terminal time),
 lateral and longitudinal profiles are combined by broadcasting, and the Cartesian states follow
 from :mod:`safe_tube_env.planning.frenet` in closed form. There is no per-candidate Python loop;
-the collision check is one compiled (numba) pass with a bounding-circle prefilter and exact SAT on
-the close pairs.
+the collision check is one compiled (numba) pass with bounding-circle prefilters (per obstacle,
+then per polygon; the copies of a long-term footprint on an obstacle's heading-split slots are
+checked once) and exact SAT on the close pairs.
 
 Cost (Werling et al. 2010, with the paper's obstacle term):
 
@@ -324,25 +325,131 @@ def _unique_sorted(values: FloatArray, tol: float) -> FloatArray:
     return v[keep]
 
 
-def _occupancy_arrays(
-    occupancy: Occupancy | None, dt: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Polygons, unit edge normals, centroids and radii of an occupancy (empty if None)."""
+@dataclass(frozen=True)
+class _OccupancyArrays:
+    """Occupancy polygons prepared for :func:`collision_and_clearance` (see its parameters)."""
+
+    polygons: FloatArray
+    normals: FloatArray
+    centres: FloatArray
+    radii: FloatArray
+    group_start: NDArray[np.int64]
+    group_centre: FloatArray
+    group_radius: FloatArray
+    group_spread: FloatArray
+
+
+def _occupancy_arrays(occupancy: Occupancy | None, dt: float) -> _OccupancyArrays:
+    """Polygons, unit edge normals, centroids, radii and per-obstacle groups of an occupancy.
+
+    Within each step, a polygon equal to the previous one of the same obstacle is dropped (the
+    long-term particle footprint is repeated on all of an obstacle's ``splits`` slots), and the
+    remaining ones are sorted by obstacle: group ``g`` of step ``k + 1`` is
+    ``polygons[k, group_start[k, g]:group_start[k, g + 1]]``, the rest of the row is padding.
+    Each group gets a bounding circle (``group_centre``, ``group_radius``: it contains all the
+    group's vertices) and ``group_spread``, the largest distance of a polygon centroid to
+    ``group_centre``. Empty arrays if there is no occupancy.
+    """
     if occupancy is None or occupancy.n_obstacles == 0 or occupancy.n_steps == 0:
-        return np.zeros((0, 0, 4, 2)), np.zeros((0, 0, 4, 2)), np.zeros((0, 0, 2)), np.zeros((0, 0))
+        z = np.zeros
+        return _OccupancyArrays(
+            z((0, 0, 4, 2)), z((0, 0, 4, 2)), z((0, 0, 2)), z((0, 0)),
+            z((0, 1), dtype=np.int64), z((0, 0, 2)), z((0, 0)), z((0, 0)),
+        )  # fmt: skip
     if abs(occupancy.dt - dt) > 1e-9:
         raise ValueError(
             f"occupancy step {occupancy.dt} s differs from the planner step {dt} s; "
             "predict with the planner's dt"
         )
-    poly = np.ascontiguousarray(occupancy.polygons)
-    edges = np.roll(poly, -1, axis=-2) - poly
-    normals = np.stack((-edges[..., 1], edges[..., 0]), axis=-1)
-    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
-    normals = np.ascontiguousarray(normals / np.where(norm > 0.0, norm, 1.0))
-    centres = np.ascontiguousarray(poly.mean(axis=-2))
-    radii = np.ascontiguousarray(np.linalg.norm(poly - centres[..., None, :], axis=-1).max(axis=-1))
-    return poly, normals, centres, radii
+    owner = np.asarray(occupancy.owner, dtype=np.int64)
+    by_owner = np.argsort(owner, kind="stable")
+    poly = np.ascontiguousarray(occupancy.polygons[:, by_owner])
+    return _OccupancyArrays(*_prepare_occupancy(poly, owner[by_owner], occupancy.n_obstacles))
+
+
+@numba.njit(cache=True, nogil=True)
+def _prepare_occupancy(
+    polygons: FloatArray, owner: NDArray[np.int64], n_obs: int
+) -> tuple[
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    NDArray[np.int64],
+    FloatArray,
+    FloatArray,
+    FloatArray,
+]:
+    """Compiled body of :func:`_occupancy_arrays` (``owner`` sorted, every index present)."""
+    n_steps, n_poly = polygons.shape[0], polygons.shape[1]
+    poly = np.zeros((n_steps, n_poly, 4, 2))
+    normals = np.zeros((n_steps, n_poly, 4, 2))
+    centres = np.zeros((n_steps, n_poly, 2))
+    radii = np.zeros((n_steps, n_poly))
+    group_start = np.zeros((n_steps, n_obs + 1), dtype=np.int64)
+    group_centre = np.zeros((n_steps, n_obs, 2))
+    group_radius = np.zeros((n_steps, n_obs))
+    group_spread = np.zeros((n_steps, n_obs))
+    for k in range(n_steps):
+        q = 0  # kept polygons so far
+        for p in range(n_poly):
+            g = owner[p]
+            if p > 0 and owner[p - 1] == g:
+                same = True
+                for v in range(4):
+                    for d in range(2):
+                        if polygons[k, p, v, d] != polygons[k, p - 1, v, d]:
+                            same = False
+                if same:
+                    continue
+            cx = 0.0
+            cy = 0.0
+            for v in range(4):
+                poly[k, q, v, 0] = polygons[k, p, v, 0]
+                poly[k, q, v, 1] = polygons[k, p, v, 1]
+                cx += 0.25 * polygons[k, p, v, 0]
+                cy += 0.25 * polygons[k, p, v, 1]
+            r = 0.0
+            for v in range(4):
+                w = (v + 1) % 4
+                ex = polygons[k, p, w, 0] - polygons[k, p, v, 0]
+                ey = polygons[k, p, w, 1] - polygons[k, p, v, 1]
+                norm = np.sqrt(ex * ex + ey * ey)
+                if norm <= 0.0:
+                    norm = 1.0
+                normals[k, q, v, 0] = -ey / norm
+                normals[k, q, v, 1] = ex / norm
+                dx = polygons[k, p, v, 0] - cx
+                dy = polygons[k, p, v, 1] - cy
+                r = max(r, np.sqrt(dx * dx + dy * dy))
+            centres[k, q, 0] = cx
+            centres[k, q, 1] = cy
+            radii[k, q] = r
+            group_start[k, g + 1] = q + 1
+            q += 1
+        for g in range(n_obs):  # groups of obstacles without a polygon are empty
+            group_start[k, g + 1] = max(group_start[k, g + 1], group_start[k, g])
+            lo, hi = group_start[k, g], group_start[k, g + 1]
+            if hi == lo:
+                continue
+            gx = 0.0
+            gy = 0.0
+            for o in range(lo, hi):
+                gx += centres[k, o, 0] / (hi - lo)
+                gy += centres[k, o, 1] / (hi - lo)
+            spread = 0.0
+            reach = 0.0
+            for o in range(lo, hi):
+                dx = centres[k, o, 0] - gx
+                dy = centres[k, o, 1] - gy
+                dist = np.sqrt(dx * dx + dy * dy)
+                spread = max(spread, dist)
+                reach = max(reach, dist + radii[k, o])
+            group_centre[k, g, 0] = gx
+            group_centre[k, g, 1] = gy
+            group_spread[k, g] = spread
+            group_radius[k, g] = reach
+    return poly, normals, centres, radii, group_start, group_centre, group_radius, group_spread
 
 
 def _check_arrays(
@@ -438,6 +545,10 @@ def collision_and_clearance(
     normals: FloatArray,
     centres: FloatArray,
     radii: FloatArray,
+    group_start: NDArray[np.int64],
+    group_centre: FloatArray,
+    group_radius: FloatArray,
+    group_spread: FloatArray,
     margin: float,
     dist_floor: float,
 ) -> tuple[BoolArray, FloatArray]:
@@ -445,7 +556,8 @@ def collision_and_clearance(
 
     The ego footprint at planner time ``t_k`` (``k >= 1``) is tested against the occupancy
     polygons of steps ``k`` and ``k + 1`` (the two step intervals that contain ``t_k``): a
-    bounding-circle prefilter, then exact SAT on the close pairs.
+    bounding-circle prefilter per obstacle (group), then per polygon, then exact SAT on the close
+    pairs. The arrays come from :func:`_occupancy_arrays`.
 
     Parameters
     ----------
@@ -456,13 +568,21 @@ def collision_and_clearance(
     half_length, half_width : float
         Half ego size, m.
     polygons : ndarray, shape (K, m, 4, 2)
-        Occupancy polygons per step.
+        Occupancy polygons per step, grouped by obstacle.
     normals : ndarray, shape (K, m, 4, 2)
         Their unit edge normals.
     centres : ndarray, shape (K, m, 2)
         Vertex centroids.
     radii : ndarray, shape (K, m)
         Largest centroid-vertex distances.
+    group_start : ndarray of int64, shape (K, G + 1)
+        Group ``g`` of step ``k + 1`` is ``polygons[k, group_start[k, g]:group_start[k, g + 1]]``.
+    group_centre : ndarray, shape (K, G, 2)
+        Centre of a circle containing the group's polygons, m.
+    group_radius : ndarray, shape (K, G)
+        Its radius, m.
+    group_spread : ndarray, shape (K, G)
+        Largest distance of a group polygon's centroid to ``group_centre``, m.
     margin : float
         Extra clearance, m.
     dist_floor : float
@@ -473,11 +593,12 @@ def collision_and_clearance(
     collide : ndarray of bool, shape (n,)
     s_obs : ndarray, shape (n,)
         ``sum_k 1 / max(dist_k, dist_floor)`` with ``dist_k`` the distance from the ego centre to
-        the nearest occupancy-polygon centroid of step ``k`` (0 without obstacles).
+        the nearest occupancy-polygon centroid of step ``k`` (0 without obstacles; for a
+        colliding candidate, the partial sum up to its first collision).
     """
     n, n_t = x.shape
     n_steps = polygons.shape[0]
-    m = polygons.shape[1]
+    n_groups = group_start.shape[1] - 1
     r_ego = np.sqrt(half_length * half_length + half_width * half_width)
     collide = np.zeros(n, dtype=np.bool_)
     s_obs = np.zeros(n)
@@ -491,26 +612,40 @@ def collision_and_clearance(
             cy = y[i, k]
             c = np.cos(theta[i, k])
             s = np.sin(theta[i, k])
-            if k <= n_steps and m > 0:
-                best = np.inf
-                for o in range(m):
-                    dx = cx - centres[k - 1, o, 0]
-                    dy = cy - centres[k - 1, o, 1]
-                    best = min(best, dx * dx + dy * dy)
-                total += 1.0 / max(np.sqrt(best), dist_floor)
+            if k <= n_steps and n_groups > 0:
+                best = np.inf  # nearest centroid distance
+                for g in range(n_groups):
+                    gx = cx - group_centre[k - 1, g, 0]
+                    gy = cy - group_centre[k - 1, g, 1]
+                    if np.sqrt(gx * gx + gy * gy) - group_spread[k - 1, g] >= best:
+                        continue  # no centroid of this group is nearer
+                    for o in range(group_start[k - 1, g], group_start[k - 1, g + 1]):
+                        dx = cx - centres[k - 1, o, 0]
+                        dy = cy - centres[k - 1, o, 1]
+                        best = min(best, np.sqrt(dx * dx + dy * dy))
+                total += 1.0 / max(best, dist_floor)
             for j in (k - 1, k):  # 0-based indices of steps k and k + 1
                 if j >= n_steps:
                     continue
-                for o in range(m):
-                    dx = cx - centres[j, o, 0]
-                    dy = cy - centres[j, o, 1]
-                    reach = r_ego + radii[j, o] + margin
-                    if dx * dx + dy * dy > reach * reach:
+                for g in range(n_groups):
+                    gx = cx - group_centre[j, g, 0]
+                    gy = cy - group_centre[j, g, 1]
+                    reach = r_ego + group_radius[j, g] + margin
+                    if gx * gx + gy * gy > reach * reach:
                         continue
-                    if not _rect_separated(
-                        cx, cy, c, s, half_length, half_width, polygons[j, o], normals[j, o], margin
-                    ):
-                        hit = True
+                    for o in range(group_start[j, g], group_start[j, g + 1]):
+                        dx = cx - centres[j, o, 0]
+                        dy = cy - centres[j, o, 1]
+                        reach = r_ego + radii[j, o] + margin
+                        if dx * dx + dy * dy > reach * reach:
+                            continue
+                        if not _rect_separated(
+                            cx, cy, c, s, half_length, half_width, polygons[j, o], normals[j, o],
+                            margin,
+                        ):  # fmt: skip
+                            hit = True
+                            break
+                    if hit:
                         break
                 if hit:
                     break
@@ -761,7 +896,7 @@ class FrenetPlanner:
             0.5 * ego_length,
             0.5 * ego_width,
         )
-        poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
+        arr = _occupancy_arrays(occupancy, cfg.dt)
         collide, s_obs = collision_and_clearance(
             x,
             y,
@@ -769,10 +904,14 @@ class FrenetPlanner:
             reason == OK,
             0.5 * ego_length,
             0.5 * ego_width,
-            poly,
-            normals,
-            centres,
-            radii,
+            arr.polygons,
+            arr.normals,
+            arr.centres,
+            arr.radii,
+            arr.group_start,
+            arr.group_centre,
+            arr.group_radius,
+            arr.group_spread,
             cfg.collision_margin,
             cfg.dist_floor,
         )
@@ -939,7 +1078,7 @@ def emergency_stop_plan(
         )[0]
     )
     if occupancy is not None and reason == OK:
-        poly, normals, centres, radii = _occupancy_arrays(occupancy, cfg.dt)
+        arr = _occupancy_arrays(occupancy, cfg.dt)
         collide, _ = collision_and_clearance(
             cart.x[None].copy(),
             cart.y[None].copy(),
@@ -947,10 +1086,14 @@ def emergency_stop_plan(
             np.ones(1, dtype=np.bool_),
             0.5 * ego_length,
             0.5 * ego_width,
-            poly,
-            normals,
-            centres,
-            radii,
+            arr.polygons,
+            arr.normals,
+            arr.centres,
+            arr.radii,
+            arr.group_start,
+            arr.group_centre,
+            arr.group_radius,
+            arr.group_spread,
             cfg.collision_margin,
             cfg.dist_floor,
         )

@@ -7,8 +7,10 @@ them (the same ``sinc`` form as the ego model, DESIGN §5):
 
 .. math::
 
-    x(\\sigma) = x_0 + \\sigma \\cos(\\theta_0 + \\kappa\\sigma/2)\\,\\mathrm{sinc}(\\kappa\\sigma/2),
-    \\quad y(\\sigma) = y_0 + \\sigma \\sin(\\theta_0 + \\kappa\\sigma/2)\\,\\mathrm{sinc}(\\kappa\\sigma/2),
+    x(\\sigma) = x_0 + \\sigma \\cos(\\theta_0 + \\kappa\\sigma/2)
+                  \\,\\mathrm{sinc}(\\kappa\\sigma/2),
+    \\quad y(\\sigma) = y_0 + \\sigma \\sin(\\theta_0 + \\kappa\\sigma/2)
+                  \\,\\mathrm{sinc}(\\kappa\\sigma/2),
     \\quad \\theta(\\sigma) = \\theta_0 + \\kappa\\sigma.
 
 Conventions: ``s`` is arc length along the line (m), ``d`` the signed lateral offset, positive to
@@ -58,8 +60,16 @@ class Segment:
 
 
 def _arc_pose(
-    x0: FloatArray, y0: FloatArray, th0: FloatArray, kappa: FloatArray, sigma: FloatArray
+    x0: FloatArray | float,
+    y0: FloatArray | float,
+    th0: FloatArray | float,
+    kappa: FloatArray | float,
+    sigma: FloatArray | float,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """End pose ``(x, y, theta)`` after arc length ``sigma`` (m) on an arc of curvature ``kappa``
+    (1/m) from ``(x0, y0, th0)`` (m, m, rad), branch-free at ``kappa = 0``; arrays broadcast."""
+    kappa = np.asarray(kappa, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
     half = 0.5 * kappa * sigma
     r = sigma * sinc(half)
     return x0 + r * np.cos(th0 + half), y0 + r * np.sin(th0 + half), th0 + kappa * sigma
@@ -84,9 +94,7 @@ class ReferenceLine:
     _kappa: FloatArray = field(init=False, repr=False, compare=False)
     _len: FloatArray = field(init=False, repr=False, compare=False)
 
-    def __init__(
-        self, segments: Sequence[Segment], start: ArrayLike = (0.0, 0.0, 0.0)
-    ) -> None:
+    def __init__(self, segments: Sequence[Segment], start: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         segs = tuple(segments)
         if not segs:
             raise ValueError("a reference line needs at least one segment")

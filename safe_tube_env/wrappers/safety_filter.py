@@ -472,7 +472,8 @@ class SafetyFilter:
     ) -> tuple[HPolytope, str]:
         x = perception.ego
         N = self.mpc_config.horizon
-        obstacles = list(occ.union(0.0, N * self.dt))
+        # one convex hull per car over the horizon (sound, and IRIS cost grows with the count)
+        obstacles = [h for h in occ.obstacle_hulls(0.0, N * self.dt) if len(h) >= 3]
         s_ego, _ = perception.road.reference.to_frenet(x[:2])
         obstacles += perception.road.offroad_polygons(
             float(s_ego) - 20.0, float(s_ego) + self.config.iris_range, ds=8.0, depth=10.0
