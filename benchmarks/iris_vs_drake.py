@@ -3,8 +3,10 @@
 
 Drake is run through the shared anchor script (``/work/shared/anchors/iris/drake_iris_bench.py``,
 default options, V-polytope obstacles) in a subprocess; ours in this process after a warm-up call
-(JIT). For each scene: median times, their ratio, areas, their ratio, and our guarantees
-(seed / required points contained).
+(JIT). For each scene: median times, their ratio, areas, their ratio, and the guarantees of both
+regions: seed / required points contained, and how deep the deepest obstacle reaches into the region
+(exact: each obstacle's convex hull is clipped by every half-plane of the region shrunk by 1e-7 m;
+0 = obstacle-free).
 
 Usage::
 
@@ -21,6 +23,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +33,44 @@ from safe_tube_env.geometry import HPolytope, IrisOptions, iris
 
 ANCHOR = Path(os.environ.get("SAFE_TUBE_ANCHORS", "/work/shared/anchors")) / "iris"
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def intrusion(obstacles: list[np.ndarray], A: np.ndarray, b: np.ndarray) -> int:
+    """Number of obstacles whose convex hull meets ``{x : A x <= b - 1e-7 ||a||}`` (exact clipping).
+
+    Sutherland-Hodgman clipping of each obstacle's hull cycle by every shrunk half-plane; an
+    obstacle counts when a non-empty piece survives all of them.
+    """
+    from scipy.spatial import ConvexHull
+
+    norms = np.linalg.norm(A, axis=1)
+    An, bn = A / norms[:, None], b / norms - 1e-7
+    hits = 0
+    for o in obstacles:
+        V = np.unique(np.asarray(o, dtype=float), axis=0)
+        if len(V) >= 3:
+            try:
+                V = V[ConvexHull(V).vertices]
+            except Exception:  # collinear: keep the two extreme points
+                t = V @ (V[-1] - V[0])
+                V = V[[int(np.argmin(t)), int(np.argmax(t))]]
+        poly = list(V)
+        for a, bb in zip(An, bn, strict=True):
+            out = []
+            for i in range(len(poly)):
+                p, q = poly[i - 1], poly[i]
+                sp, sq = a @ p - bb, a @ q - bb
+                if sq <= 0:
+                    if sp > 0:
+                        out.append(p + sp / (sp - sq) * (q - p))
+                    out.append(q)
+                elif sp <= 0:
+                    out.append(p + sp / (sp - sq) * (q - p))
+            poly = out
+            if not poly:
+                break
+        hits += bool(poly)
+    return hits
 
 
 def run_ours(scene: dict, reps: int, extra_times: list[float] | None = None) -> dict:
@@ -62,6 +103,7 @@ def run_ours(scene: dict, reps: int, extra_times: list[float] | None = None) -> 
         "seed_contained": bool(region.polytope.contains(seed)),
         "required_contained": int(np.sum(region.polytope.contains(req))) if len(req) else 0,
         "n_required": len(req),
+        "obstacles_intruding": intrusion(obs, region.polytope.A, region.polytope.b),
     }
 
 
@@ -83,9 +125,11 @@ def main() -> None:
     ours_reps = max(10 * args.reps, 200)
     before = {sc["name"]: run_ours(sc, ours_reps)["raw_times_s"] for sc in scenes}
 
-    out_drake = RESULTS / "drake_anchor_raw.json"
+    tmp = tempfile.TemporaryDirectory()  # Drake's raw records and regions (embedded in our JSON)
+    out_drake = Path(tmp.name) / "drake.json"
+    dump = Path(tmp.name) / "regions"
     cmd = [sys.executable, str(ANCHOR / "drake_iris_bench.py"), *map(str, files)]
-    cmd += ["--reps", str(args.reps), "--out", str(out_drake)]
+    cmd += ["--reps", str(args.reps), "--out", str(out_drake), "--dump-regions", str(dump)]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
     drake = json.loads(out_drake.read_text())
@@ -96,6 +140,14 @@ def main() -> None:
         ours = run_ours(sc, ours_reps, before[sc["name"]])
         ours.pop("raw_times_s")
         dr = drake_by_name[sc["name"]]
+        reg = json.loads(
+            (dump / f"{sc['name']}_{dr.get('obstacle_type', 'vpoly')}.json").read_text()
+        )
+        dr["obstacles_intruding"] = intrusion(
+            [np.asarray(o, dtype=float) for o in sc["obstacles"]],
+            np.asarray(reg["A"], dtype=float),
+            np.asarray(reg["b"], dtype=float),
+        )
         rows.append(
             {
                 "scene": sc["name"],
@@ -114,6 +166,7 @@ def main() -> None:
         "machine": platform.platform(),
         "results": rows,
     }
+    tmp.cleanup()
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "iris_vs_drake.json").write_text(json.dumps(summary, indent=1))
 
@@ -128,9 +181,10 @@ def main() -> None:
         "absolute times vary 30-50 % between runs).",
         f"Our first call in this process (JIT compile or numba cache load): {jit_s:.2f} s.",
         "",
-        "| scene | obstacles | ours median ms (p10-p90) | Drake median ms | speed-up | ours area m² "
-        "| Drake area m² | area ratio | ours iters / Drake iters | status | seed & req. kept |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | obstacles | ours median ms (p10-p90) | Drake median ms | speed-up "
+        "| ours area m² | Drake area m² | area ratio | ours iters / Drake iters | status "
+        "| seed & req. kept | obstacles intruding (ours / Drake) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         o, d = r["ours"], r["drake"]
@@ -140,7 +194,8 @@ def main() -> None:
             f"{r['speedup']:.0f}x | {o['area']:.2f} | {d['area']:.2f} | {r['area_ratio']:.4f} | "
             f"{o['iterations']} / {d['n_iter']} | {o['status']} | "
             f"{o['seed_contained']} & {o['required_contained']}/{o['n_required']} "
-            f"(Drake {d['required_contained']}/{d['n_required']}) |"
+            f"(Drake {d['required_contained']}/{d['n_required']}) | "
+            f"{o['obstacles_intruding']} / {d['obstacles_intruding']} |"
         )
     worst_speed = min(r["speedup"] for r in rows)
     worst_area = min(r["area_ratio"] for r in rows)

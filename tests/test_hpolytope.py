@@ -1,12 +1,14 @@
 """HPolytope: support vs vertex enumeration, Pontryagin difference vs definition, constructors."""
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
-from safe_tube_env.geometry import HPolytope, Zonotope
+from safe_tube_env.geometry import Ellipsoid, HPolytope, Zonotope
 
 points_2d = st.integers(min_value=0, max_value=10_000).map(
     lambda s: np.random.default_rng(s).normal(size=(int(3 + s % 9), 2)) * (1 + s % 5)
@@ -45,20 +47,43 @@ def test_support_2d_vs_vertex_enumeration_and_lp(P: np.ndarray, s: int) -> None:
     np.testing.assert_allclose(H3.support(D3), truth[:3] + 1.0, atol=1e-7)
 
 
-def test_pontryagin_difference_matches_definition() -> None:
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        P = HPolytope.from_vertices(rng.normal(size=(8, 2)) * 5)
-        Z = Zonotope(rng.normal(size=2) * 0.1, rng.normal(size=(2, 3)) * 0.2)
-        D = P.pontryagin_difference(Z)
-        Zv = Z.vertices()
-        X = rng.uniform(-6, 6, size=(400, 2))
-        inside_def = np.array([bool(np.all(P.contains(x + Zv, tol=1e-9))) for x in X])
-        inside = D.contains(X, tol=1e-9)
-        # points within 1e-7 of the boundary may legitimately disagree by rounding
-        slack = np.min(D.b - X @ D.A.T, axis=1)
-        clear = np.abs(slack) > 1e-7
-        assert np.array_equal(inside[clear], inside_def[clear])
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([2, 3]), st.integers(1, 5))
+def test_pontryagin_difference_matches_definition(seed: int, n: int, m: int) -> None:
+    """x in P ⊖ Z  <=>  x + z in P for every z in Z, i.e. for every corner of Z (convexity);
+    checked on sampled points, against the support-function formula."""
+    rng = np.random.default_rng(seed)
+    P = HPolytope.from_vertices(rng.normal(size=(6 + 4 * n, n)) * 5)
+    Z = Zonotope(rng.normal(size=n) * 0.1, rng.normal(size=(n, m)) * 0.3)
+    D = P.pontryagin_difference(Z)
+    xi = np.array(list(itertools.product([-1.0, 1.0], repeat=m)))
+    corners = Z.center + xi @ Z.generators.T
+    X = rng.uniform(-6, 6, size=(400, n))
+    by_definition = np.all((X[:, None, :] + corners[None, :, :]) @ P.A.T <= P.b + 1e-9, axis=(1, 2))
+    inside = np.asarray(D.contains(X, tol=1e-9))
+    # points within 1e-7 of the boundary may legitimately disagree by rounding
+    slack = np.min(D.b - X @ D.A.T, axis=1)
+    clear = np.abs(slack) > 1e-7
+    assert np.array_equal(inside[clear], by_definition[clear])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_pontryagin_difference_by_an_ellipsoid(seed: int) -> None:
+    """Any set with a support function: an ellipse, against 4000 of its boundary points."""
+    rng = np.random.default_rng(seed)
+    P = HPolytope.from_vertices(rng.normal(size=(10, 2)) * 5)
+    L = rng.normal(size=(2, 2)) * 0.4
+    E = Ellipsoid(L, rng.normal(size=2) * 0.1)
+    D = P.pontryagin_difference(E)
+    ang = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    boundary = E.d + np.column_stack([np.cos(ang), np.sin(ang)]) @ E.C.T
+    X = rng.uniform(-6, 6, size=(300, 2))
+    by_samples = np.all((X[:, None, :] + boundary[None]) @ P.A.T <= P.b + 1e-12, axis=(1, 2))
+    slack = np.min(D.b - X @ D.A.T, axis=1)
+    # the sampled boundary under-estimates h_E by at most (1 - cos(pi / 4000)) ||C|| < 1e-6 ||C||
+    clear = np.abs(slack) > 1e-5 * (1 + np.linalg.norm(L))
+    assert np.array_equal((slack >= 0)[clear], by_samples[clear])
 
 
 def test_box_chebyshev_intersection_redundancy() -> None:

@@ -1,15 +1,18 @@
 """IRIS guarantees, checked exactly (polygon clipping) on thousands of random scenes."""
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
+from numpy.typing import ArrayLike
 from scipy.optimize import linprog
+from scipy.spatial import ConvexHull
 
-from safe_tube_env.geometry import Ellipsoid, HPolytope, IrisOptions, iris
+from safe_tube_env.geometry import Ellipsoid, HPolytope, IrisOptions, IrisRegion, iris
 
 SCENES = Path("/work/shared/anchors/iris/scenes")
 
@@ -42,9 +45,19 @@ def reaches_interior(obstacle: np.ndarray, P: HPolytope, tol: float = 1e-7) -> b
 
 
 def ordered_hull(V: np.ndarray) -> np.ndarray:
-    """Vertex cycle of conv(V) for clipping (angle sort around the mean; fine for convex input)."""
-    c = V.mean(axis=0)
-    return V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))]
+    """Vertex cycle of conv(V) (scipy qhull; the extreme points of a collinear set; the point).
+
+    Independent of the kernel's own hull; works for unordered and non-convex vertex lists.
+    """
+    U = np.unique(np.asarray(V, dtype=float), axis=0)
+    if len(U) >= 3:
+        span = U - U[0]
+        if np.linalg.matrix_rank(span, tol=1e-12 * (1 + np.abs(U).max())) == 2:
+            return np.asarray(U[ConvexHull(U).vertices])
+    if len(U) >= 2:
+        t = (U - U[0]) @ (U[-1] - U[0])
+        return np.asarray(U[[int(np.argmin(t)), int(np.argmax(t))]])
+    return U
 
 
 def hull_intersects(points: np.ndarray, obstacle: np.ndarray) -> bool:
@@ -77,7 +90,14 @@ def point_hits(p: np.ndarray, o: np.ndarray, margin: float = 1e-6) -> bool:
     return False
 
 
-def check_region(obstacles, seed, domain, required, region, tol: float = 1e-7) -> None:
+def check_region(
+    obstacles: Sequence[ArrayLike],
+    seed: ArrayLike,
+    domain: HPolytope,
+    required: ArrayLike,
+    region: IrisRegion,
+    tol: float = 1e-7,
+) -> None:
     P = region.polytope
     assert P.contains(np.asarray(seed), tol=tol)
     V = region.vertices
@@ -105,7 +125,9 @@ def check_region(obstacles, seed, domain, required, region, tol: float = 1e-7) -
         assert k == len(R)
 
 
-def random_scene(rng: np.random.Generator):
+def random_scene(
+    rng: np.random.Generator,
+) -> tuple[list[np.ndarray], np.ndarray, HPolytope, np.ndarray] | None:
     W, H = rng.uniform(10, 60), rng.uniform(6, 30)
     domain = HPolytope.from_box([-W, -H], [W, H])
     if rng.random() < 0.3:  # rotated / extra rows
@@ -275,8 +297,146 @@ def test_seed_close_to_obstacles(sx: float, sy: float, gap: float, th: float, k:
     obstacles = []
     for i in range(k):
         c = seed + n * (gap + 0.5) + t * (i - k / 2) * 0.7
-        obstacles.append(c + np.array([n * 0.5 + t * 0.3, n * 0.5 - t * 0.3, -n * 0.5 - t * 0.3,
-                                       -n * 0.5 + t * 0.3]))
+        corners = [n * 0.5 + t * 0.3, n * 0.5 - t * 0.3, -n * 0.5 - t * 0.3, -n * 0.5 + t * 0.3]
+        obstacles.append(c + np.array(corners))
     obstacles.append(seed - n * (gap + 1e-3) + np.outer([0.0, 1.0], t) * 1e-6)  # sliver segment
     region = iris(obstacles, seed, dom, [seed + t * 0.1])
     check_region(obstacles, seed, dom, [seed + t * 0.1], region, tol=1e-7)
+
+
+# ----------------------------------------------------------------------------- hypothesis scenes
+def seed_clearance(p: np.ndarray, o: np.ndarray) -> tuple[bool, float]:
+    """(p inside conv(o), distance from p to the boundary of conv(o)), by brute force."""
+    cyc = ordered_hull(o)
+    n = len(cyc)
+    inside = False
+    if n >= 3:
+        e = np.roll(cyc, -1, axis=0) - cyc
+        cr = e[:, 0] * (p[1] - cyc[:, 1]) - e[:, 1] * (p[0] - cyc[:, 0])
+        inside = bool(np.all(cr >= 0) or np.all(cr <= 0))
+    dist = np.inf
+    for i in range(n):
+        a, b = cyc[i - 1], cyc[i]
+        ab = b - a
+        t = 0.0 if ab @ ab == 0 else np.clip((p - a) @ ab / (ab @ ab), 0, 1)
+        dist = min(dist, float(np.linalg.norm(p - (a + t * ab))))
+    return inside, dist
+
+
+coord = st.floats(-1.2, 1.2)
+size = st.floats(1e-3, 0.4)
+rect = st.tuples(coord, coord, size, size, st.floats(0, np.pi)).map(
+    lambda r: (
+        np.array([r[0], r[1]])
+        + np.array([[r[2], r[3]], [-r[2], r[3]], [-r[2], -r[3]], [r[2], -r[3]]])
+        @ np.array([[np.cos(r[4]), np.sin(r[4])], [-np.sin(r[4]), np.cos(r[4])]])
+    )
+)
+# unordered, possibly non-convex or collinear lists, segments and single points
+cloud = st.tuples(coord, coord).flatmap(
+    lambda c: st.lists(
+        st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)), min_size=1, max_size=7
+    ).map(lambda pts: np.array(c) + np.array(pts))
+)
+obstacle_st = st.one_of(rect, rect, cloud)
+
+
+@settings(max_examples=600, deadline=None)
+@given(
+    st.floats(5.0, 50.0),
+    st.floats(3.0, 20.0),
+    st.lists(obstacle_st, max_size=14),
+    st.tuples(st.floats(-0.98, 0.98), st.floats(-0.98, 0.98)),
+    st.lists(st.tuples(st.floats(-1.1, 1.1), st.floats(-1.1, 1.1)), max_size=4),
+    st.one_of(st.none(), st.floats(0, 2 * np.pi)),
+)
+def test_hypothesis_scenes_exact_guarantees(
+    W: float,
+    H: float,
+    unit_obstacles: list[np.ndarray],
+    seed_uv: tuple[float, float],
+    req_uv: list[tuple[float, float]],
+    cut_angle: float | None,
+) -> None:
+    """Scenes drawn by hypothesis (obstacles in units of the domain size, crossing its boundary,
+    degenerate, non-convex): either a correct error or an exactly obstacle-free region."""
+    scale = np.array([W, H])
+    domain = HPolytope.from_box(-scale, scale)
+    if cut_angle is not None:
+        a = np.array([np.cos(cut_angle), np.sin(cut_angle)])
+        domain = domain.intersection(HPolytope(a[None], [0.6 * float(np.abs(a) @ scale)]))
+    obstacles = [o * scale for o in unit_obstacles]
+    seed = np.array(seed_uv) * scale
+    required = np.array(req_uv).reshape(-1, 2) * scale
+    margin = np.max(domain.A @ seed - domain.b)
+    clear = [seed_clearance(seed, o) for o in obstacles]
+    assume(abs(margin) > 1e-6 and all(d > 1e-6 for _, d in clear))
+    if margin > 0:
+        event("seed outside the domain")
+        with pytest.raises(ValueError, match="outside the domain"):
+            iris(obstacles, seed, domain, required)
+        return
+    if any(inside for inside, _ in clear):
+        first = next(i for i, (inside, _) in enumerate(clear) if inside)
+        event("seed inside an obstacle")
+        with pytest.raises(ValueError, match=rf"inside .* obstacle {first}$"):
+            iris(obstacles, seed, domain, required)
+        return
+    region = iris(obstacles, seed, domain, required)
+    check_region(obstacles, seed, domain, required, region)
+    event(f"region, status {region.status.split(':')[0]}")
+    crossing = [
+        o for o in obstacles if not np.all(domain.contains(o)) and np.any(domain.contains(o))
+    ]
+    if crossing:
+        event("region with an obstacle crossing the domain boundary")
+
+
+def test_more_bad_inputs_give_errors_or_statuses() -> None:
+    dom = HPolytope.from_box([-10.0, -5.0], [10.0, 5.0])
+    box = np.array([[1.0, 1.0], [3.0, 1.0], [3.0, 3.0], [1.0, 3.0]])
+    with pytest.raises(ValueError, match="empty interior"):  # flat domain
+        iris([box], [0.0, 0.5], HPolytope.from_box([0.0, 0.0], [0.0, 1.0]))
+    empty = HPolytope.from_box([0.0, 0.0], [1.0, 1.0]).intersection(
+        HPolytope.from_box([2.0, 2.0], [3.0, 3.0])
+    )
+    with pytest.raises(ValueError, match="empty"):
+        iris([box], [0.0, 0.0], empty)
+    with pytest.raises(ValueError, match="2-D"):
+        iris([box], [0.0, 0.0], HPolytope.from_box(-np.ones(3), np.ones(3)))
+    with pytest.raises(ValueError, match="obstacle 0"):  # ragged vertex list
+        iris([[[0.0, 1.0], [1.0]]], [0.0, 0.0], dom)
+    with pytest.raises(ValueError, match="obstacle 1 must have shape"):
+        iris([box, np.zeros((3, 3))], [0.0, 0.0], dom)
+    with pytest.raises(ValueError, match="required_points must have shape"):
+        iris([box], [0.0, 0.0], dom, [[1.0, 2.0, 3.0]])
+    with pytest.raises(ValueError, match="finite"):
+        iris([box], [0.0, 0.0], dom, [[np.nan, 0.0]])
+    # an obstacle covering the whole domain: the seed is inside it
+    with pytest.raises(ValueError, match=r"inside .* obstacle 1"):
+        iris([box, 3 * np.array([[-9.0, -9], [9, -9], [9, 9], [-9, 9]])], [0.0, 0.0], dom)
+    # a required point on an obstacle's boundary is a conflict, named
+    r = iris([box], [0.0, 0.0], dom, [[-1.0, 0.0], [1.0, 2.0], [0.0, -1.0]])
+    assert r.status == "conflict:1" and r.conflicting_obstacles == (0,) and r.n_required_kept == 1
+    check_region([box], [0.0, 0.0], dom, [[-1.0, 0.0], [1.0, 2.0], [0.0, -1.0]], r)
+    # empty obstacle list: the domain itself; a required point outside it is still reported
+    r = iris([], [0.0, 0.0], dom, [[0.0, 50.0]])
+    assert r.status == "conflict:0" and r.area == pytest.approx(200.0)
+    # obstacles entirely outside the domain are ignored; duplicate and near-coincident vertices
+    far = box + 100.0
+    dup = np.array([[1.0, 1.0]] * 5 + [[2.0, 2.0]])
+    tiny = np.array([[-2.0, 1.0], [-2.0 + 1e-12, 1.0], [-2.0, 1.0 + 1e-12]])
+    r = iris([far, dup, tiny], [0.0, 0.0], dom)
+    check_region([far, dup, tiny], [0.0, 0.0], dom, [], r)
+    # a seed on the domain boundary is allowed (the region is closed)
+    r = iris([box], [10.0, 0.0], dom)
+    check_region([box], [10.0, 0.0], dom, [], r)
+    # far from the origin (1e5 m): same guarantees
+    off = np.array([1e5, -2e5])
+    sc = random_scene(np.random.default_rng(11))
+    assert sc is not None
+    obstacles, seed, domain, required = sc
+    r = iris([o + off for o in obstacles], seed + off, domain.translate(off), required + off)
+    check_region(
+        [o + off for o in obstacles], seed + off, domain.translate(off), required + off, r, 1e-6
+    )

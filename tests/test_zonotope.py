@@ -101,3 +101,19 @@ def test_linear_map_sum_scale() -> None:
     assert B.area() == pytest.approx(8.0)
     with pytest.raises(ValueError):
         Zonotope([0.0, 0.0], np.ones((3, 2)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 4), st.integers(1, 6))
+def test_reduce_parallel_is_exact(seed: int, n: int, m: int) -> None:
+    """Parallel and anti-parallel copies and zero columns are merged; the set (its corners, so
+    its support function) is unchanged."""
+    rng = np.random.default_rng(seed)
+    G = rng.normal(size=(n, m))
+    copies = G[:, rng.integers(0, m, size=4)] * rng.choice([-2.0, -0.5, 0.3, 1.7], size=4)
+    Z = Zonotope(rng.normal(size=n), np.hstack([G, copies, np.zeros((n, 1))]))
+    R = Z.reduce_parallel()
+    assert R.n_generators == m
+    D = rng.normal(size=(200, n))
+    truth = np.max(D @ corners(Z).T, axis=1)
+    np.testing.assert_allclose(R.support(D), truth, atol=1e-9 * (1 + np.abs(truth).max()))

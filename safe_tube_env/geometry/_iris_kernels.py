@@ -9,6 +9,8 @@ numba cache.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import numba as nb
 import numpy as np
@@ -26,15 +28,24 @@ ERR_DOMAIN_UNBOUNDED = -3
 ERR_DOMAIN_EMPTY = -4
 ERR_DEGENERATE_REGION = -5
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+_F = TypeVar("_F", bound=Callable[..., Any])
 
 
-@nb.njit(**_JIT)
+def _jit(fn: _F) -> _F:
+    """``numba.njit`` with this module's options, typed to keep ``fn``'s Python signature.
+
+    numba's stubs type the result as a ``Dispatcher``; the cast tells type checkers that the
+    compiled function is called exactly like the Python one.
+    """
+    return cast(_F, nb.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn))
+
+
+@_jit
 def _cross(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> float:
     return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
 
 
-@nb.njit(**_JIT)
+@_jit
 def convex_hull(P: FloatArray) -> FloatArray:
     """CCW convex hull of (k, 2) points (Andrew's monotone chain); 1 or 2 rows if degenerate."""
     k = P.shape[0]
@@ -62,14 +73,20 @@ def convex_hull(P: FloatArray) -> FloatArray:
     H = np.empty((2 * nu, 2))
     h = 0
     for i in range(nu):
-        while h >= 2 and _cross(H[h - 2, 0], H[h - 2, 1], H[h - 1, 0], H[h - 1, 1], U[i, 0], U[i, 1]) <= 0.0:
+        while (
+            h >= 2
+            and _cross(H[h - 2, 0], H[h - 2, 1], H[h - 1, 0], H[h - 1, 1], U[i, 0], U[i, 1]) <= 0.0
+        ):
             h -= 1
         H[h, 0] = U[i, 0]
         H[h, 1] = U[i, 1]
         h += 1
     lo = h + 1
     for i in range(nu - 2, -1, -1):
-        while h >= lo and _cross(H[h - 2, 0], H[h - 2, 1], H[h - 1, 0], H[h - 1, 1], U[i, 0], U[i, 1]) <= 0.0:
+        while (
+            h >= lo
+            and _cross(H[h - 2, 0], H[h - 2, 1], H[h - 1, 0], H[h - 1, 1], U[i, 0], U[i, 1]) <= 0.0
+        ):
             h -= 1
         H[h, 0] = U[i, 0]
         H[h, 1] = U[i, 1]
@@ -84,8 +101,10 @@ def convex_hull(P: FloatArray) -> FloatArray:
     return H[:h].copy()
 
 
-@nb.njit(**_JIT)
-def _point_seg(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> tuple[float, float, float]:
+@_jit
+def _point_seg(
+    px: float, py: float, ax: float, ay: float, bx: float, by: float
+) -> tuple[float, float, float]:
     """Squared distance from p to segment [a, b] and the closest point."""
     ex = bx - ax
     ey = by - ay
@@ -102,7 +121,7 @@ def _point_seg(px: float, py: float, ax: float, ay: float, bx: float, by: float)
     return (px - qx) ** 2 + (py - qy) ** 2, qx, qy
 
 
-@nb.njit(**_JIT)
+@_jit
 def _segments_intersect(
     ax: float, ay: float, bx: float, by: float, cx: float, cy: float, dx: float, dy: float
 ) -> bool:
@@ -110,12 +129,14 @@ def _segments_intersect(
     d2 = _cross(cx, cy, dx, dy, bx, by)
     d3 = _cross(ax, ay, bx, by, cx, cy)
     d4 = _cross(ax, ay, bx, by, dx, dy)
-    if ((d1 > 0 and d2 < 0) or (d1 < 0 and d2 > 0)) and ((d3 > 0 and d4 < 0) or (d3 < 0 and d4 > 0)):
+    if ((d1 > 0 and d2 < 0) or (d1 < 0 and d2 > 0)) and (
+        (d3 > 0 and d4 < 0) or (d3 < 0 and d4 > 0)
+    ):
         return True
     return False
 
 
-@nb.njit(**_JIT)
+@_jit
 def _inside_polygon(H: FloatArray, px: float, py: float) -> bool:
     """Closed point-in-convex-polygon test for a CCW polygon with >= 3 vertices."""
     h = H.shape[0]
@@ -128,7 +149,7 @@ def _inside_polygon(H: FloatArray, px: float, py: float) -> bool:
     return True
 
 
-@nb.njit(**_JIT)
+@_jit
 def polygon_closest_pair(H1: FloatArray, H2: FloatArray) -> tuple[float, FloatArray, FloatArray]:
     """Distance between two convex polygons (CCW hulls, points and segments allowed) and a pair
     of closest points; distance 0 when they intersect (then the points are meaningless)."""
@@ -174,7 +195,7 @@ def polygon_closest_pair(H1: FloatArray, H2: FloatArray) -> tuple[float, FloatAr
     return math.sqrt(best), p1, p2
 
 
-@nb.njit(**_JIT)
+@_jit
 def _origin_closest(Y: FloatArray) -> tuple[float, float, float]:
     """Closest point of conv(Y) (CCW hull rows) to the origin; distance 0 if the origin is in it."""
     h = Y.shape[0]
@@ -194,9 +215,9 @@ def _origin_closest(Y: FloatArray) -> tuple[float, float, float]:
     return math.sqrt(best), bx, by
 
 
-@nb.njit(**_JIT)
+@_jit
 def clip_halfplane(V: FloatArray, nv: int, a0: float, a1: float, b: float, out: FloatArray) -> int:
-    """Sutherland–Hodgman: clip polygon V[:nv] (CCW) by {a^T x <= b}; writes to out, returns count."""
+    """Sutherland–Hodgman: clip polygon V[:nv] (CCW) by {a^T x <= b} into out; returns count."""
     n = 0
     if nv == 0:
         return 0
@@ -225,7 +246,7 @@ def clip_halfplane(V: FloatArray, nv: int, a0: float, a1: float, b: float, out: 
     return n
 
 
-@nb.njit(**_JIT)
+@_jit
 def polygon_area(V: FloatArray, nv: int) -> float:
     """Shoelace area of V[:nv] (CCW positive)."""
     s = 0.0
@@ -235,7 +256,7 @@ def polygon_area(V: FloatArray, nv: int) -> float:
     return 0.5 * s
 
 
-@nb.njit(**_JIT)
+@_jit
 def halfplanes_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     """Vertices (CCW) of the bounded polygon {A x <= b} by pairwise line intersections (m^3)."""
     m = A.shape[0]
@@ -265,7 +286,7 @@ def halfplanes_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     return convex_hull(P[:k])
 
 
-@nb.njit(**_JIT)
+@_jit
 def _margin(P: FloatArray, O: FloatArray, u0: float, u1: float) -> tuple[float, float]:
     """(min_v u^T v over O - max_p u^T p over P, min_v u^T v over O)."""
     lo = np.inf
@@ -277,7 +298,7 @@ def _margin(P: FloatArray, O: FloatArray, u0: float, u1: float) -> tuple[float, 
     return lo - hi, lo
 
 
-@nb.njit(**_JIT)
+@_jit
 def separator(P: FloatArray, O: FloatArray) -> tuple[float, float, float, float]:
     """Line ``u^T x = b`` with P on ``u^T x < b`` and O on ``u^T x >= b`` (b = min over O).
 
@@ -321,7 +342,7 @@ def separator(P: FloatArray, O: FloatArray) -> tuple[float, float, float, float]
 
 
 # ----------------------------------------------------------------------------- 2-D MVIE
-@nb.njit(**_JIT)
+@_jit
 def _mvie_value(z: FloatArray, A: FloatArray, b: FloatArray, m: int, t: float) -> float:
     p, q, r, d1, d2 = z[0], z[1], z[2], z[3], z[4]
     D = p * r - q * q
@@ -343,7 +364,7 @@ def _mvie_value(z: FloatArray, A: FloatArray, b: FloatArray, m: int, t: float) -
     return f
 
 
-@nb.njit(**_JIT)
+@_jit
 def _mvie_newton_system(
     z: FloatArray, A: FloatArray, b: FloatArray, m: int, t: float, g: FloatArray, H: FloatArray
 ) -> None:
@@ -397,7 +418,7 @@ def _mvie_newton_system(
             H[k, l] = H[l, k]
 
 
-@nb.njit(**_JIT)
+@_jit
 def _solve5(H: FloatArray, g: FloatArray, x: FloatArray) -> bool:
     """Solve H x = -g (5x5 SPD) by Cholesky; False if not positive definite."""
     L = np.zeros((5, 5))
@@ -426,7 +447,7 @@ def _solve5(H: FloatArray, g: FloatArray, x: FloatArray) -> bool:
     return True
 
 
-@nb.njit(**_JIT)
+@_jit
 def mvie2d(
     A: FloatArray,
     b: FloatArray,
@@ -494,7 +515,7 @@ def mvie2d(
     return z, True, steps
 
 
-@nb.njit(**_JIT)
+@_jit
 def _interior_start(A: FloatArray, b: FloatArray, m: int, V: FloatArray, nv: int) -> FloatArray:
     """A strictly feasible MVIE start: a small disc at the vertex centroid of the polygon."""
     cx = 0.0
@@ -517,22 +538,90 @@ def _interior_start(A: FloatArray, b: FloatArray, m: int, V: FloatArray, nv: int
     return z
 
 
-@nb.njit(**_JIT)
+@_jit
+def _sqrtm2(a: float, b: float, c: float) -> tuple[float, float, float]:
+    """Symmetric square root of the SPD matrix [[a, b], [b, c]] (closed form), as (p, q, r)."""
+    sd = math.sqrt(max(a * c - b * b, 0.0))
+    tt = math.sqrt(a + c + 2.0 * sd)
+    return (a + sd) / tt, b / tt, (c + sd) / tt
+
+
+@_jit
 def mvie_polygon(A: FloatArray, b: FloatArray, gap: float) -> tuple[FloatArray, bool]:
-    """MVIE of a bounded 2-D polytope with a non-empty interior; z = (C11, C12, C22, d1, d2)."""
+    """MVIE of a bounded 2-D polytope with a non-empty interior; z = (C11, C12, C22, d1, d2).
+
+    Solved in affinely normalized coordinates ``x = c + L y`` (``c`` the vertex centroid, ``L``
+    the symmetric square root of the vertex covariance): the MVIE is affine-equivariant and the
+    barrier gap on ``log det C`` is invariant, while thin polygons (aspect ratios of 10^3 and
+    more) would make the 5 x 5 Newton systems ill-conditioned in the original coordinates.
+    """
     V = halfplanes_polygon(A, b)
     nv = V.shape[0]
+    m = A.shape[0]
     if nv < 3:
         return np.zeros(5), False
-    z0 = _interior_start(A, b, A.shape[0], V, nv)
+    cx = 0.0
+    cy = 0.0
+    for i in range(nv):
+        cx += V[i, 0]
+        cy += V[i, 1]
+    cx /= nv
+    cy /= nv
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for i in range(nv):
+        ux = V[i, 0] - cx
+        uy = V[i, 1] - cy
+        sxx += ux * ux
+        sxy += ux * uy
+        syy += uy * uy
+    if not sxx * syy - sxy * sxy > 1e-300:
+        return np.zeros(5), False
+    l00, l01, l11 = _sqrtm2(sxx / nv, sxy / nv, syy / nv)
+    detL = l00 * l11 - l01 * l01
+    An = np.empty((m, 2))
+    bn = np.empty(m)
+    for i in range(m):
+        a0 = A[i, 0] * l00 + A[i, 1] * l01
+        a1 = A[i, 0] * l01 + A[i, 1] * l11
+        nrm = math.sqrt(a0 * a0 + a1 * a1)
+        if nrm == 0.0:
+            return np.zeros(5), False
+        An[i, 0] = a0 / nrm
+        An[i, 1] = a1 / nrm
+        bn[i] = (b[i] - A[i, 0] * cx - A[i, 1] * cy) / nrm
+    Vn = np.empty((nv, 2))
+    for i in range(nv):
+        ux = V[i, 0] - cx
+        uy = V[i, 1] - cy
+        Vn[i, 0] = (l11 * ux - l01 * uy) / detL
+        Vn[i, 1] = (-l01 * ux + l00 * uy) / detL
+    z0 = _interior_start(An, bn, m, Vn, nv)
     if not z0[0] > 0.0:
         return z0, False
-    z, ok, _ = mvie2d(A, b, A.shape[0], z0, gap, 400, 1.0, 30.0)
+    zy, ok, _ = mvie2d(An, bn, m, z0, gap, 400, 1.0, 30.0)
+    # back: {c + L (C_y u + d_y)} = {C_x u + d_x} with C_x = sqrtm(L C_y^2 L) (symmetric PD)
+    p, q, r = zy[0], zy[1], zy[2]
+    s00 = p * p + q * q  # C_y^2
+    s01 = p * q + q * r
+    s11 = q * q + r * r
+    t00 = l00 * s00 + l01 * s01  # L C_y^2
+    t01 = l00 * s01 + l01 * s11
+    t10 = l01 * s00 + l11 * s01
+    t11 = l01 * s01 + l11 * s11
+    m00 = t00 * l00 + t01 * l01  # L C_y^2 L
+    m01 = t00 * l01 + t01 * l11
+    m11 = t10 * l01 + t11 * l11
+    z = np.empty(5)
+    z[0], z[1], z[2] = _sqrtm2(m00, m01, m11)
+    z[3] = cx + l00 * zy[3] + l01 * zy[4]
+    z[4] = cy + l01 * zy[3] + l11 * zy[4]
     return z, ok
 
 
 # ----------------------------------------------------------------------------- IRIS
-@nb.njit(**_JIT)
+@_jit
 def iris_kernel(
     RV: FloatArray,
     RS: NDArray[np.int64],
@@ -548,7 +637,16 @@ def iris_kernel(
     d0: FloatArray,
     gap: float,
 ) -> tuple[
-    int, int, int, FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, float
+    int,
+    int,
+    int,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    NDArray[np.bool_],
+    FloatArray,
+    float,
 ]:
     """The whole IRIS loop (Deits & Tedrake 2015, Alg. 1-2) in 2-D.
 
@@ -592,7 +690,18 @@ def iris_kernel(
     sx, sy = seed[0], seed[1]
     for i in range(md):
         if Ad[i, 0] * sx + Ad[i, 1] * sy > bd[i] + 1e-9 * scale:
-            return ERR_SEED_OUTSIDE_DOMAIN, 0, 0, empty2, empty1, z_out, empty2, conflicting, empty2, 0.0
+            return (
+                ERR_SEED_OUTSIDE_DOMAIN,
+                0,
+                0,
+                empty2,
+                empty1,
+                z_out,
+                empty2,
+                conflicting,
+                empty2,
+                0.0,
+            )
     # --- obstacle hulls
     OS = np.zeros(n_obs + 1, dtype=np.int64)
     OV = np.empty((max(RV.shape[0], 1), 2))
@@ -621,12 +730,23 @@ def iris_kernel(
     for k in range(n_obs):
         if not active[k]:
             continue
-        d, _, _ = polygon_closest_pair(OV[OS[k] : OS[k + 1]], seedpt)
+        dk0, _, _ = polygon_closest_pair(OV[OS[k] : OS[k + 1]], seedpt)
         _, _, _, mg = separator(seedpt, OV[OS[k] : OS[k + 1]])
-        if d <= tol or mg <= tol:
+        if dk0 <= tol or mg <= tol:
             conflicting[k] = True
-            return ERR_SEED_IN_OBSTACLE, 0, 0, empty2, empty1, z_out, empty2, conflicting, empty2, 0.0
-        dseed = min(dseed, d)
+            return (
+                ERR_SEED_IN_OBSTACLE,
+                0,
+                0,
+                empty2,
+                empty1,
+                z_out,
+                empty2,
+                conflicting,
+                empty2,
+                0.0,
+            )
+        dseed = min(dseed, dk0)
     kept = 0
     status = OK
     for j in range(nreq):
@@ -795,7 +915,18 @@ def iris_kernel(
         area = polygon_area(Vb0, nv) if nv >= 3 else 0.0
         if area <= 1e-14 * scale * scale:
             if best_area < 0.0:
-                return ERR_DEGENERATE_REGION, iters, kept, empty2, empty1, z_out, empty2, conflicting, empty2, 0.0
+                return (
+                    ERR_DEGENERATE_REGION,
+                    iters,
+                    kept,
+                    empty2,
+                    empty1,
+                    z_out,
+                    empty2,
+                    conflicting,
+                    empty2,
+                    0.0,
+                )
             break
         # (2) maximum-volume inscribed ellipse, warm-started from the current one when feasible
         z0 = np.empty(5)

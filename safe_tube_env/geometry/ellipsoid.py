@@ -1,4 +1,4 @@
-"""Ellipsoids ``{C u + d : ||u|| <= 1}`` and the maximum-volume inscribed ellipsoid of a polytope."""
+"""Ellipsoids ``{C u + d : ||u|| <= 1}`` and the maximum-volume inscribed ellipsoid (MVIE)."""
 
 from __future__ import annotations
 

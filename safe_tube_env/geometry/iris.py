@@ -136,7 +136,7 @@ def iris(
     seed: ArrayLike,
     domain: HPolytope,
     required_points: ArrayLike | None = None,
-    options: IrisOptions = IrisOptions(),  # noqa: B008 - frozen, immutable default
+    options: IrisOptions = IrisOptions(),
 ) -> IrisRegion:
     """Large obstacle-free convex polygon around ``seed`` (2-D IRIS, module docstring).
 
@@ -159,8 +159,18 @@ def iris(
     Raises
     ------
     ValueError
-        Non-finite or badly shaped input, an unbounded or empty domain, a seed outside the domain,
-        or a seed inside / on the boundary of an obstacle (message names the obstacle).
+        Non-finite or badly shaped input (a ragged or non-numeric obstacle, required points not of
+        shape (r, 2)), an unbounded domain or one with an empty interior, a seed outside the
+        domain, or a seed inside / on the boundary of an obstacle (message names the obstacle).
+
+    Notes
+    -----
+    Degenerate input is handled, never turned into a wrong region: non-convex or unordered
+    vertex lists stand for their convex hull; segments, single points, slivers and repeated
+    vertices are obstacles like the others; an obstacle crossing the domain boundary is
+    separated like the others (one entirely outside is ignored); with no obstacles the region is
+    the domain. A required point that cannot be kept (inside or on an obstacle, or outside the
+    domain) is reported by ``status = "conflict:<j>"`` and ``conflicting_obstacles``.
     """
     if not isinstance(domain, HPolytope) or domain.dim != 2:
         raise ValueError("domain must be a 2-D HPolytope")
@@ -169,7 +179,12 @@ def iris(
         raise ValueError(f"seed must have shape (2,), got {s.shape}")
     n_obs = len(obstacles)
     if n_obs:
-        arrs = [np.asarray(o, dtype=np.float64) for o in obstacles]
+        arrs = []
+        for i, o in enumerate(obstacles):
+            try:
+                arrs.append(np.asarray(o, dtype=np.float64))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"obstacle {i} is not a numeric (k, 2) array: {exc}") from None
         sizes = np.empty(n_obs + 1, dtype=np.int64)
         sizes[0] = 0
         for i, a in enumerate(arrs):
@@ -184,7 +199,13 @@ def iris(
     if required_points is None:
         R = np.zeros((0, 2))
     else:
-        R = np.array(required_points, dtype=np.float64).reshape(-1, 2)
+        R = np.array(required_points, dtype=np.float64)
+        if R.size == 0:
+            R = np.zeros((0, 2))
+        if R.ndim == 1 and R.shape == (2,):
+            R = R.reshape(1, 2)
+        if R.ndim != 2 or R.shape[1] != 2:
+            raise ValueError(f"required_points must have shape (r, 2), got {R.shape}")
     if not (np.isfinite(RV).all() and np.isfinite(s).all() and np.isfinite(R).all()):
         raise ValueError("obstacles, seed and required_points must be finite")
     ws = options.warm_start

@@ -27,7 +27,7 @@ class Zonotope:
         One generator per column; ``m = 0`` (shape (n, 0)) is the single point ``{c}``.
     """
 
-    __slots__ = ("_c", "_G")
+    __slots__ = ("_G", "_c")
 
     def __init__(self, center: ArrayLike, generators: ArrayLike) -> None:
         c = np.array(center, dtype=np.float64).reshape(-1)
