@@ -532,6 +532,17 @@ def markdown(rec: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _nan_to_none(obj: Any) -> Any:
+    """Strict JSON: NaN (e.g. the volume of float cdd's unbounded output) becomes null."""
+    if isinstance(obj, float) and obj != obj:
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
 def main() -> None:
     if "--markdown-only" in sys.argv:  # re-render sets.md from sets.json
         md = markdown(json.loads((RESULTS / "sets.json").read_text()))
@@ -548,7 +559,7 @@ def main() -> None:
     rec["algorithm1"] = bench_algorithm1(mpc)
     rec["mvie"] = bench_mvie()
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "sets.json").write_text(json.dumps(rec, indent=1))
+    (RESULTS / "sets.json").write_text(json.dumps(_nan_to_none(rec), indent=1, allow_nan=False))
     md = markdown(rec)
     (RESULTS / "sets.md").write_text(md)
     print(md)
