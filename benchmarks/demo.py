@@ -13,10 +13,10 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import numpy as np
 
-import safe_tube_env  # noqa: E402, F401
+import safe_tube_env  # noqa: F401
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -56,6 +56,7 @@ def main() -> None:
                 break
         if frame is None:
             frame = env.render()
+        assert isinstance(frame, np.ndarray)
         PIL.Image.fromarray(frame).save(RESULTS / f"demo_{scenario}.png")
         print(f"{scenario:<14}{n:>6}{collided!s:>11}{min(gaps):>13.2f}{np.mean(speeds):>14.2f}")
         env.close()

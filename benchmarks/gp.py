@@ -4,17 +4,21 @@ Three parts, all measured in one run (timings on the shared machines vary by 30-
 runs; compare only within one run):
 
 1. **Timing** of one control step, ``bound(x_k)`` then ``update(x_k, r_k)`` (the shield's order,
-   DESIGN §2), over a long synthetic stream with the default window of 200 points, including the
-   periodic hyperparameter fits: median, p99, mean, max, and the same statistics without the fit
-   steps.  Also the same step when ``bound`` is asked at another state (no shared solve).
+   DESIGN §2), over a long synthetic stream with the default configuration (window of 50
+   points), including the periodic hyperparameter fits: median, p99, mean, max, and the same
+   statistics without the fit steps.  Also the same step when ``bound`` is asked at another
+   state (no shared solve), and the old default window of 200 points for reference.
 2. **Naive baseline** in the same run: a full refit per step (kernel matrix, Cholesky, solves,
    prediction) at fixed hyperparameters, against the incremental learner at the same
    hyperparameters; ratio of medians and the largest difference of the returned boxes.
-3. **Environment coverage**: roll out ``gymnasium.make("SafeTube-v0", scenario="curve",
-   noise="paper")`` with a simple lane-keeping controller plus random action noise, compute the
+3. **Environment coverage**: roll out ``gymnasium.make("SafeTube-v0", scenario=...,
+   noise=...)`` (curve and overtake; presets "paper" and "strong", and "paper" with a faster
+   perception walk) with a simple lane-keeping controller plus random action noise, compute the
    residual of every perceived transition against the controllers' nominal
-   ``KinematicBicycle``, feed it online and count how often it fell inside the box issued at
-   that state just before (per output and jointly), for ``c = 3`` and with conformal calibration.
+   ``KinematicBicycle``, feed it online to several learners (``LEARNERS``: the default at
+   ``c = 3``, with conformal calibration, the old long-window defaults, and the default with its
+   window carried across episodes) and count how often it fell inside the box each issued at
+   that state just before (per output and jointly).
 
 Usage::
 
@@ -76,14 +80,16 @@ def _stats(t_ms: np.ndarray) -> dict[str, float]:
     }
 
 
-def bench_timing(xs: np.ndarray, rs: np.ndarray, cfg: GPConfig) -> dict[str, Any]:
+def bench_timing(
+    xs: np.ndarray, rs: np.ndarray, cfg: GPConfig, modes: tuple[str, ...] = ("shared", "separate")
+) -> dict[str, Any]:
     """Per-step time of ``bound`` + ``update`` over the stream, with the periodic fits."""
     warm = DisturbanceGP(cfg)  # JIT / cache load, first fit code paths
     for k in range(min(len(xs), 2 * cfg.min_points + 5)):
         warm.bound(xs[k])
         warm.update(xs[k], rs[k])
     out: dict[str, Any] = {}
-    for mode in ("shared", "separate"):
+    for mode in modes:
         gp = DisturbanceGP(cfg)
         times = np.empty(len(xs))
         fit_step = np.zeros(len(xs), dtype=bool)
@@ -192,26 +198,40 @@ class LaneKeeper:
         return np.array([a, delta])
 
 
-def coverage_env(episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
-    """Online coverage of W on the SafeTube env's perceived transitions."""
-    try:
-        import gymnasium as gym
+# learners compared on the same rollouts: name -> (config, reset at every episode start)
+LEARNERS: dict[str, tuple[GPConfig, bool]] = {
+    "default, c=3": (GPConfig(), True),
+    "default + conformal(0.99)": (GPConfig(calibration="conformal"), True),
+    "n_max=200, min_points=20 (old defaults)": (
+        GPConfig(n_max=200, min_points=20),
+        True,
+    ),
+    "default, window kept across episodes": (GPConfig(), False),
+}
 
-        import safe_tube_env  # noqa: F401  (registers SafeTube-v0)
-        from safe_tube_env.dynamics import KinematicBicycle
 
-        env = gym.make("SafeTube-v0", scenario="curve", noise="paper")
-    except Exception as exc:  # the env is built in parallel with this module
-        return {"available": False, "reason": f"{type(exc).__name__}: {exc}"}
+def coverage_env(
+    episodes: int, seed: int, max_steps: int, scenario: str, noise: Any
+) -> dict[str, Any]:
+    """Online coverage of W on the SafeTube env's perceived transitions, for every learner.
+
+    One rollout per episode (lane keeper plus action noise) feeds all learners of ``LEARNERS``
+    the same transitions; each counts whether the residual fell inside the box it issued at that
+    state just before, per output and jointly, on the steps where the GP (not the prior box)
+    answered.
+    """
+    import gymnasium as gym
+
+    import safe_tube_env  # noqa: F401  (registers SafeTube-v0)
+    from safe_tube_env.dynamics import KinematicBicycle
+
+    env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
     base: Any = env.unwrapped
     scale = base.action_scale
     dt = float(base.dt)
     model = KinematicBicycle(wheelbase=base.config.wheelbase)
     rng = np.random.default_rng(seed)
-    learners = {
-        "c=3": DisturbanceGP(GPConfig()),
-        "c=3 + conformal(0.99)": DisturbanceGP(GPConfig(calibration="conformal")),
-    }
+    learners = {name: (DisturbanceGP(cfg), reset) for name, (cfg, reset) in LEARNERS.items()}
     counts: dict[str, dict[str, Any]] = {
         name: {"gp": 0, "gp_in": np.zeros(4), "gp_joint": 0, "prior": 0, "prior_joint": 0}
         for name in learners
@@ -221,6 +241,9 @@ def coverage_env(episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
     steps = 0
     for ep in range(episodes):
         _, info = env.reset(seed=seed + ep)
+        for gp, reset in learners.values():
+            if reset:
+                gp.reset()
         ctrl = LaneKeeper(base.config.wheelbase, float(rng.uniform(3.0, 6.0)), rng)
         x = np.asarray(info["perception"].ego, dtype=float)
         for _ in range(max_steps):
@@ -228,12 +251,12 @@ def coverage_env(episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
             action = scale.to_normalized(u_cmd) + rng.uniform(-0.3, 0.3, 2)
             action = np.clip(action, -1.0, 1.0).astype(np.float32)
             u = scale.to_physical(action)
-            bounds = {name: gp.bound(x) for name, gp in learners.items()}
+            bounds = {name: gp.bound(x) for name, (gp, _) in learners.items()}
             _, _, term, trunc, info = env.step(action)
             x_next = np.asarray(info["perception"].ego, dtype=float)
             r = state_residual(x_next, model.step(x, u, dt))
             residuals.append(r)
-            for name, gp in learners.items():
+            for name, (gp, _) in learners.items():
                 b = bounds[name]
                 inside = (r >= b.lo) & (r <= b.hi)
                 cnt = counts[name]
@@ -252,15 +275,24 @@ def coverage_env(episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
                 break
     env.close()
     res = np.asarray(residuals)
-    out: dict[str, Any] = {"available": True, "episodes": episodes, "transitions": steps}
+    nz = base.oracle_noise()
+    out: dict[str, Any] = {
+        "scenario": scenario,
+        "noise": noise if isinstance(noise, str) else "custom",
+        "perception_rate": nz.perception_rate,
+        "episodes": episodes,
+        "transitions": steps,
+        "oracle_bound": base.oracle_disturbance_bound().tolist(),
+    }
     out["residual_abs_max"] = np.max(np.abs(res), axis=0).tolist()
     out["residual_std"] = np.std(res, axis=0).tolist()
     excess = np.mean((res - res.mean(0)) ** 4, axis=0) / np.var(res, axis=0) ** 2 - 3.0
     out["residual_excess_kurtosis"] = excess.tolist()
-    for name, gp in learners.items():
+    out["learners"] = {}
+    for name, (gp, _) in learners.items():
         cnt = counts[name]
         n_gp = max(cnt["gp"], 1)
-        out[name] = {
+        out["learners"][name] = {
             "gp_steps": cnt["gp"],
             "per_output": (cnt["gp_in"] / n_gp).tolist(),
             "joint": cnt["gp_joint"] / n_gp,
@@ -305,6 +337,13 @@ def render(rec: dict[str, Any]) -> str:
                 f"| {label}, fit steps only ({m['n_fits']}) | {f['median_ms']:.2f} | "
                 f"{f['p99_ms']:.2f} | {f['mean_ms']:.2f} | {f['max_ms']:.2f} |"
             )
+    if "timing_n200" in rec:
+        for part, plabel in (("all", "all steps"), ("no_fit", "without fit steps")):
+            q = rec["timing_n200"]["shared"][part]
+            lines.append(
+                f"| n_max=200 (old default), shield order, {plabel} | {q['median_ms']:.3f} | "
+                f"{q['p99_ms']:.3f} | {q['mean_ms']:.3f} | {q['max_ms']:.2f} |"
+            )
     nv = rec["naive"]
     lines += [
         "",
@@ -313,7 +352,7 @@ def render(rec: dict[str, Any]) -> str:
         f"p99 {t['shared']['all']['p99_ms']:.3f} ms "
         f"(p99 without fit steps {t['shared']['no_fit']['p99_ms']:.3f} ms; the fit steps are "
         f"{100 * t['shared']['n_fits'] / t['steps']:.1f} % of all steps, so the overall p99 "
-        "lands on them).",
+        "lands on them; the mean includes their amortized cost).",
         "",
         "## Naive full refit per step (same run, fixed hyperparameters)",
         "",
@@ -322,38 +361,56 @@ def render(rec: dict[str, Any]) -> str:
         f"ratio **{nv['ratio_naive_over_incremental']:.1f}x**; largest difference of the "
         f"boxes {nv['max_abs_bound_difference']:.1e}.",
         "",
-        "## Coverage of W on SafeTube-v0 (curve, noise='paper')",
+        "## Coverage of W on SafeTube-v0 rollouts",
+        "",
+        "Lane-keeping controller (3-6 m/s target) plus uniform action noise ±0.3; residual = "
+        "perceived next state - nominal KinematicBicycle(perceived state, applied command), in "
+        "the global frame. All learners see the same transitions. Coverage counts the steps on "
+        "which the GP answered (the first `min_points` steps of a window use the prior box, "
+        "listed separately). The perception error is a bounded random walk per episode "
+        '(`NoiseConfig.perception_rate`); "reset" learners forget their window at each episode '
+        "start, as the safety shield does.",
         "",
     ]
-    env = rec["env"]
-    if not env["available"]:
-        lines.append(f"Environment not available: {env['reason']}")
-    else:
+    for env in rec["env"]:
         lines += [
-            f"{env['episodes']} episodes, {env['transitions']} perceived transitions, "
-            "lane-keeping controller (3-6 m/s) plus uniform action noise ±0.3; residual "
-            "= perceived next state - nominal KinematicBicycle(perceived state, applied command).",
+            f"### {env['scenario']}, noise '{env['noise']}' (perception_rate "
+            f"{env['perception_rate']}), {env['episodes']} episodes, {env['transitions']} "
+            "transitions",
+            "",
             f"Residual |max| {_fmt(env['residual_abs_max'], 3)}, std "
             f"{_fmt(env['residual_std'], 3)}, excess kurtosis "
-            f"{_fmt(env['residual_excess_kurtosis'], 2)} (0 for a Gaussian, negative = lighter "
-            "tails).",
+            f"{_fmt(env['residual_excess_kurtosis'], 2)}; oracle worst-case bound "
+            f"{_fmt(env['oracle_bound'], 3)}.",
             "",
-            "| bound | GP steps | per output [p_x, p_y, v, theta] | joint | mean halfwidth | "
-            "final c_eff |",
-            "|---|---|---|---|---|---|",
+            "| learner | GP steps | per output [p_x, p_y, v, theta] | joint | mean halfwidth | "
+            "final c_eff | prior-box steps (joint) |",
+            "|---|---|---|---|---|---|---|",
         ]
-        for name in ("c=3", "c=3 + conformal(0.99)"):
-            e = env[name]
+        for name, e in env["learners"].items():
             lines.append(
-                f"| {name} | {e['gp_steps']} | {_fmt(e['per_output'])} | {e['joint']:.4f} | "
-                f"{_fmt(e['mean_halfwidth'], 3)} | {e['c_effective_final']:.2f} |"
+                f"| {name} | {e['gp_steps']} | {_fmt(e['per_output'])} | **{e['joint']:.4f}** | "
+                f"{_fmt(e['mean_halfwidth'], 3)} | {e['c_effective_final']:.2f} | "
+                f"{e['prior_steps']} ({e['prior_joint']:.3f}) |"
             )
-        e = env["c=3"]
-        lines += [
-            "",
-            f"Prior box (first {e['prior_steps']} steps): joint coverage "
-            f"{e['prior_joint']:.3f}. Goal: >= 98 % joint at c = 3.",
-        ]
+        lines.append("")
+    main = [e["learners"]["default, c=3"]["joint"] for e in rec["env"]]
+    lines += [
+        f"Goal: >= 98 % joint at c = 3. Default learner: min {min(main):.4f}, "
+        f"mean {np.mean(main):.4f} over the {len(main)} rollouts above.",
+        "",
+        "Why the defaults are a 50-point window first fitted at 30 points: with the correlated "
+        "perception error (a slowly drifting bias per episode, not a function of the GP inputs "
+        "[v, theta]) the old 200-point window averaged over several bias levels, so its mean "
+        "lagged the current bias, and its first fit on 20 points often explained noise by short "
+        "length scales (overconfident boxes). It covered 89.7 % jointly in the previous run of "
+        "this benchmark, which kept one window across episodes, and stays below 99 % with a reset "
+        "per episode (table rows 'old defaults'). The short window keeps the GP local in time. "
+        "A new episode draws a new bias, so the window must be reset at episode starts (the "
+        "shield does; rows 'window kept across episodes' show what happens otherwise, mostly "
+        "in the first seconds of each episode). No calibration beyond c = 3 is needed; the "
+        "conformal variant is shown for comparison.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -361,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--naive-steps", type=int, default=1500)
-    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=8)
     ap.add_argument("--max-steps", type=int, default=800)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=RESULTS / "gp.md")
@@ -376,10 +433,26 @@ def main(argv: list[str] | None = None) -> int:
     }
     rec["timing"] = bench_timing(xs, rs, cfg)
     print("timing", json.dumps(rec["timing"], indent=1))
+    old = GPConfig(n_max=200, min_points=20)
+    rec["timing_n200"] = bench_timing(xs, rs, old, modes=("shared",))
+    print("timing n_max=200", json.dumps(rec["timing_n200"], indent=1))
     rec["naive"] = bench_naive(xs, rs, cfg, min(args.naive_steps, args.steps))
     print("naive", json.dumps(rec["naive"], indent=1))
-    rec["env"] = coverage_env(args.episodes, args.seed, args.max_steps)
-    print("env", json.dumps(rec["env"], indent=1))
+    import dataclasses
+
+    from safe_tube_env.envs import NOISE_PRESETS
+
+    rec["env"] = []
+    noises: list[tuple[str, Any]] = [("paper", "paper"), ("strong", "strong")]
+    if NOISE_PRESETS["paper"].perception_rate != 0.1:
+        fast = dataclasses.replace(NOISE_PRESETS["paper"], perception_rate=0.1)
+        noises.append(("paper, rate 0.1", fast))
+    for scenario in ("curve", "overtake"):
+        for label, noise in noises:
+            cov = coverage_env(args.episodes, args.seed, args.max_steps, scenario, noise)
+            cov["noise"] = label
+            rec["env"].append(cov)
+            print("env", scenario, label, json.dumps(cov["learners"]["default, c=3"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(render(rec))
     args.out.with_suffix(".json").write_text(json.dumps(rec, indent=1) + "\n")

@@ -15,11 +15,19 @@ which equals ``(sin(theta + kappa l) - sin(theta)) / kappa`` etc. and is smooth 
 without a branch (``sinc(phi) = sin(phi) / phi``). The car never reverses: under braking the speed
 stops at zero inside the step and ``l`` is the distance to standstill, ``v^2 / (-2 a)``.
 
+In general ``l`` is the integral of the clamped speed ramp ``max(v + a t, 0)`` over the step and
+``v^+ = max(v + a dt, 0)``. This also defines the update at a negative speed, which the model
+meets on *perceived* states (a car at rest perceived with noise): the deficit must be accelerated
+away before the car moves, ``l = (v + a dt)^2 / (2 a)`` if ``v + a dt > 0`` and ``l = 0``
+otherwise. The update is exact, finite everywhere (no division by zero at ``v = 0`` or
+``a >= 0``) and continuously differentiable in ``v`` across ``v = 0`` at ``a > 0``.
+
 This module is pure numpy; it imports no gymnasium.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +81,7 @@ def sinc_prime(phi: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True)
 class KinematicBicycle:
-    """Discrete kinematic bicycle; ``(p_x, p_y)`` is the footprint centre (the paper's car position).
+    """Discrete kinematic bicycle; ``(p_x, p_y)`` is the footprint centre (the paper's position).
 
     Parameters
     ----------
@@ -104,7 +112,8 @@ class KinematicBicycle:
         Parameters
         ----------
         x : array_like, shape (..., 4)
-            States ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). ``v`` is expected to be >= 0.
+            States ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). A negative ``v`` (a perceived
+            state) is a speed deficit: the car moves only once ``v + a t`` is positive.
         u : array_like, shape (..., 2)
             Inputs ``[a, delta]`` (m/s², rad), broadcast against ``x``.
         dt : float
@@ -113,28 +122,68 @@ class KinematicBicycle:
         Returns
         -------
         ndarray, shape (..., 4)
-            Next states. Under braking the car stops at ``v = 0`` inside the step and does not
-            reverse.
+            Next states, finite for all finite inputs. Under braking the car stops at ``v = 0``
+            inside the step and does not reverse; ``v^+ = max(v + a dt, 0)``.
         """
         self._check_dt(dt)
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
+        if x.shape == (4,) and u.shape == (2,):
+            return self._step_one(x, u, dt)
         px, py, v, th = np.moveaxis(x, -1, 0)
         a, delta = np.moveaxis(u, -1, 0)
         kappa = self.curvature(delta)
         v_next_free = v + a * dt
-        stops = v_next_free < 0.0
-        # Distance to standstill v²/(-2a); only used where a < 0 (implied by stops and v >= 0).
-        a_safe = np.where(stops, a, -1.0)
+        # The speed ramp v + a t is clamped at zero: the car stops and never reverses. Four cases
+        # of the distance l = integral of max(v + a t, 0) over the step (each divisor is nonzero
+        # where it is used, so no branch divides by zero):
+        stops = (v >= 0.0) & (v_next_free < 0.0)  # stops inside the step (a < 0): v²/(-2a)
+        starts = (v < 0.0) & (v_next_free > 0.0)  # a negative (perceived) speed recovers (a > 0)
+        idle = (v < 0.0) & (v_next_free <= 0.0)  # stays at or below zero: no motion
+        a_stop = np.where(stops, a, -1.0)
+        a_start = np.where(starts, a, 1.0)
         l_free = v * dt + 0.5 * a * dt * dt
-        ell = np.where(stops, v * v / (-2.0 * a_safe), l_free)
-        v_next = np.where(stops, 0.0, v_next_free)
+        ell = np.where(
+            stops,
+            v * v / (-2.0 * a_stop),
+            np.where(starts, v_next_free * v_next_free / (2.0 * a_start), l_free),
+        )
+        ell = np.where(idle, 0.0, ell)
+        v_next = np.maximum(v_next_free, 0.0)
         phi = 0.5 * kappa * ell
         psi = th + phi
         s = ell * sinc(phi)
         return np.stack(
             np.broadcast_arrays(px + s * np.cos(psi), py + s * np.sin(psi), v_next, th + 2.0 * phi),
             axis=-1,
+        )
+
+    def _step_one(self, x: FloatArray, u: FloatArray, dt: float) -> FloatArray:
+        """:meth:`step` for one state (4,) and input (2,) in scalar arithmetic.
+
+        The same operations in the same order as the array path (bitwise equal results, tested),
+        about ten times faster for the environment's single-car step.
+        """
+        px, py, v, th = (float(c) for c in x)
+        a, delta = float(u[0]), float(u[1])
+        kappa = float(np.tan(delta)) / self.wheelbase
+        v_next_free = v + a * dt
+        if v >= 0.0 and v_next_free < 0.0:
+            ell = v * v / (-2.0 * a)
+        elif v < 0.0 and v_next_free > 0.0:
+            ell = v_next_free * v_next_free / (2.0 * a)
+        elif v < 0.0:
+            ell = 0.0
+        else:
+            ell = v * dt + 0.5 * a * dt * dt
+        phi = 0.5 * kappa * ell
+        psi = th + phi
+        # numpy's sinc(phi / pi) = sin(y) / y with y = pi * (phi / pi), 1e-20 at 0
+        y = phi / math.pi
+        y = math.pi * (y if y != 0.0 else 1.0e-20)
+        s = ell * (math.sin(y) / y)
+        return np.array(
+            (px + s * math.cos(psi), py + s * math.sin(psi), max(v_next_free, 0.0), th + 2.0 * phi)
         )
 
     def jacobians(self, x: ArrayLike, u: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:

@@ -325,3 +325,61 @@ def test_conformal_calibration_restores_coverage_under_heavy_tails() -> None:
     _stream(cal, np.random.default_rng(4), 2500, "laplace")
     assert plain.c_effective == 3.0 and plain.coverage.joint < 0.975  # Laplace tails
     assert cal.c_effective > 3.0 and cal.coverage.joint >= 0.98
+
+
+def _lane_keeper(x: np.ndarray, road: object, v_target: float) -> np.ndarray:
+    """Physical command [a, delta]: P control of the lateral offset, heading and speed."""
+    ref = road.reference  # type: ignore[attr-defined]
+    s, d = ref.to_frenet(x[:2])
+    _, _, th_ref, kappa = ref.evaluate(s)
+    e_th = (x[3] - float(th_ref) + math.pi) % (2 * math.pi) - math.pi
+    return np.array(
+        [0.8 * (v_target - x[2]), math.atan(2.7 * float(kappa)) - 0.15 * d - 0.8 * e_th]
+    )
+
+
+@pytest.mark.parametrize("scenario", ["curve", "overtake"])
+def test_coverage_on_env_rollouts_with_correlated_perception_noise(scenario: str) -> None:
+    """Residuals of perceived SafeTube transitions fall inside W (c = 3) in >= 98 % of steps.
+
+    The perception error is a slowly drifting bounded walk; the GP is reset per episode, as the
+    safety shield does. The box must also be much tighter than the worst-case oracle bound.
+    """
+    import gymnasium as gym
+
+    import safe_tube_env  # noqa: F401
+    from safe_tube_env.dynamics import KinematicBicycle
+
+    env = gym.make("SafeTube-v0", scenario=scenario, noise="paper")
+    base = env.unwrapped
+    scale, dt = base.action_scale, base.dt  # type: ignore[attr-defined]
+    model = KinematicBicycle(base.config.wheelbase)  # type: ignore[attr-defined]
+    oracle = base.oracle_disturbance_bound()  # type: ignore[attr-defined]
+    gp = DisturbanceGP()
+    rng = np.random.default_rng(0)
+    inside, halfwidths = [], []
+    for ep in range(3):
+        _, info = env.reset(seed=100 + ep)
+        gp.reset()
+        v_target = rng.uniform(3.0, 6.0)
+        x = info["perception"].ego.copy()
+        for _ in range(400):
+            act = scale.to_normalized(_lane_keeper(x, info["perception"].road, v_target))
+            act = np.clip(act + rng.uniform(-0.3, 0.3, 2), -1, 1).astype(np.float32)
+            w = gp.bound(x)
+            gp_box = gp.n_points >= gp.config.min_points
+            _, _, term, trunc, info = env.step(act)
+            x_next = info["perception"].ego.copy()
+            r = state_residual(x_next, model.step(x, scale.to_physical(act), dt))
+            if gp_box:
+                inside.append((r >= w.lo) & (r <= w.hi))
+                halfwidths.append(w.halfwidth)
+            gp.update(x, r)
+            x = x_next
+            if term or trunc:
+                break
+    inside_a = np.array(inside)
+    assert len(inside_a) > 1000
+    assert inside_a.all(axis=1).mean() >= 0.98
+    assert np.all(inside_a.mean(axis=0) >= 0.98)
+    assert np.all(np.mean(halfwidths, axis=0) < 0.3 * oracle)  # learned, not a giant box

@@ -29,8 +29,14 @@ def _qp_distance(p: np.ndarray, q: np.ndarray) -> float:
         {"type": "eq", "fun": lambda z: np.sum(z[n:]) - 1.0},
     ]
     z0 = np.r_[np.full(n, 1.0 / n), np.full(m, 1.0 / m)]
-    res = minimize(f, z0, method="SLSQP", bounds=[(0.0, 1.0)] * (n + m), constraints=cons,
-                   options={"ftol": 1e-14, "maxiter": 500})
+    res = minimize(
+        f,
+        z0,
+        method="SLSQP",
+        bounds=[(0.0, 1.0)] * (n + m),
+        constraints=cons,
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
     return float(np.sqrt(max(res.fun, 0.0)))
 
 
@@ -39,15 +45,23 @@ def test_overlap_and_distance_on_random_rectangles() -> None:
     n = 400
     c1 = rng.uniform(-5, 5, (n, 2))
     c2 = rng.uniform(-5, 5, (n, 2))
-    p = rectangle_corners(c1, rng.uniform(-np.pi, np.pi, n), rng.uniform(1, 5, n), rng.uniform(0.5, 2, n))
-    q = rectangle_corners(c2, rng.uniform(-np.pi, np.pi, n), rng.uniform(1, 5, n), rng.uniform(0.5, 2, n))
+    p = rectangle_corners(
+        c1, rng.uniform(-np.pi, np.pi, n), rng.uniform(1, 5, n), rng.uniform(0.5, 2, n)
+    )
+    q = rectangle_corners(
+        c2, rng.uniform(-np.pi, np.pi, n), rng.uniform(1, 5, n), rng.uniform(0.5, 2, n)
+    )
     ov = polygons_overlap(p, q)
     # independent truth for overlap: some point of p inside q or vice versa, or edges cross --
     # checked by dense sampling of p's area against q's half-planes
     grid = np.linspace(0, 1, 41)
     for i in range(0, n, 8):
         u, v = np.meshgrid(grid, grid)
-        pts = p[i, 0] + u.reshape(-1, 1) * (p[i, 1] - p[i, 0]) + v.reshape(-1, 1) * (p[i, 3] - p[i, 0])
+        pts = (
+            p[i, 0]
+            + u.reshape(-1, 1) * (p[i, 1] - p[i, 0])
+            + v.reshape(-1, 1) * (p[i, 3] - p[i, 0])
+        )
         e = np.roll(q[i], -1, axis=0) - q[i]
         normals = np.stack([e[:, 1], -e[:, 0]], -1)  # outward for CCW
         inside = np.all(((pts[:, None, :] - q[i][None]) * normals[None]).sum(-1) <= 1e-9, axis=1)
@@ -55,7 +69,9 @@ def test_overlap_and_distance_on_random_rectangles() -> None:
             assert ov[i]
     dist = polygon_distance(p, q)
     for i in range(0, n, 5):
-        assert polygon_distance_one_to_many(p[i], q[i : i + 1])[0] == pytest.approx(dist[i], abs=1e-12)
+        assert polygon_distance_one_to_many(p[i], q[i : i + 1])[0] == pytest.approx(
+            dist[i], abs=1e-12
+        )
     assert np.all(dist[ov] == 0.0)
     for i in np.flatnonzero(~ov)[:15]:
         assert dist[i] == pytest.approx(_qp_distance(p[i], q[i]), abs=1e-4)
@@ -66,13 +82,19 @@ def test_box_polygon_and_broadcast() -> None:
     assert boxes.shape == (1, 4, 2)
     car = rectangle_corners(np.array([0.5, 2.9]), 0.0, 4.0, 2.0)  # spans y in [1.9, 3.9]
     assert polygons_overlap(car[None], boxes)[0]
-    assert not polygons_overlap(car[None] + [0, 0.6], boxes)[0]  # spans [2.5, 4.5]
-    assert polygon_distance(car + [0, 0.6], boxes[0]) == pytest.approx(0.5)
+    shift = np.array([0.0, 0.6])
+    assert not polygons_overlap(car[None] + shift, boxes)[0]  # spans [2.5, 4.5]
+    assert polygon_distance(car + shift, boxes[0]) == pytest.approx(0.5)
 
 
 def test_reference_line_round_trip_and_geometry() -> None:
     ref = ReferenceLine(
-        [Segment(50.0), Segment(np.pi / 2 * 40.0, 1 / 40.0), Segment(30.0), Segment(20.0, -1 / 30.0)],
+        [
+            Segment(50.0),
+            Segment(np.pi / 2 * 40.0, 1 / 40.0),
+            Segment(30.0),
+            Segment(20.0, -1 / 30.0),
+        ],
         start=(1.0, 2.0, 0.3),
     )
     rng = np.random.default_rng(2)
@@ -82,13 +104,15 @@ def test_reference_line_round_trip_and_geometry() -> None:
     s2, d2 = ref.to_frenet(np.stack([x, y], -1))
     np.testing.assert_allclose(s2, s, atol=1e-9)
     np.testing.assert_allclose(d2, d, atol=1e-9)
-    # heading is the derivative of position, curvature the derivative of heading (finite differences)
+    # heading is the derivative of position, curvature that of heading (finite differences)
     ss = np.linspace(1, ref.length - 1, 300)
     h = 1e-5
-    xa, ya, th, k = ref.evaluate(ss)
+    _, _, th, k = ref.evaluate(ss)
     xp, yp, thp, _ = ref.evaluate(ss + h)
     xm, ym, thm, _ = ref.evaluate(ss - h)
-    np.testing.assert_allclose(np.arctan2(yp - ym, xp - xm), np.arctan2(np.sin(th), np.cos(th)), atol=1e-6)
+    np.testing.assert_allclose(
+        np.arctan2(yp - ym, xp - xm), np.arctan2(np.sin(th), np.cos(th)), atol=1e-6
+    )
     np.testing.assert_allclose((thp - thm) / (2 * h), k, atol=1e-5)
     # the quarter circle turns the heading by pi/2
     assert ref.evaluate(50.0 + np.pi / 2 * 40.0)[2] == pytest.approx(0.3 + np.pi / 2)

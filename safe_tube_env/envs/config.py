@@ -63,7 +63,9 @@ class NoiseConfig:
 
     def __post_init__(self) -> None:
         if len(self.perception) != 4:
-            raise ValueError(f"perception needs 4 bounds [p_x, p_y, v, theta], got {self.perception}")
+            raise ValueError(
+                f"perception needs 4 bounds [p_x, p_y, v, theta], got {self.perception}"
+            )
         if len(self.control) != 2:
             raise ValueError(f"control needs 2 bounds [a, delta], got {self.control}")
         _check_nonneg("perception noise bounds", tuple(self.perception))
@@ -174,7 +176,7 @@ class ActionScale:
         return np.stack((a, beta * self.delta_max), axis=-1)
 
     def to_normalized(self, u: ArrayLike) -> FloatArray:
-        """Physical ``[a, delta]`` (..., 2) to the normalized action (..., 2), clipped to ``[-1, 1]``."""
+        """Physical ``[a, delta]`` (..., 2) to the normalized action (..., 2), clipped to +-1."""
         u = np.asarray(u, dtype=float)
         a, d = u[..., 0], u[..., 1]
         alpha = np.where(a >= 0.0, a / self.a_max, -a / self.a_min)
@@ -236,7 +238,9 @@ class EnvConfig:
         if self.dt > 0.5:
             raise ValueError(f"dt must be at most 0.5 s, got {self.dt}")
         if not isinstance(self.n_obstacles_obs, int) or self.n_obstacles_obs < 0:
-            raise ValueError(f"n_obstacles_obs must be a non-negative int, got {self.n_obstacles_obs}")
+            raise ValueError(
+                f"n_obstacles_obs must be a non-negative int, got {self.n_obstacles_obs}"
+            )
         for name in ("collision_penalty", "offroad_penalty", "w_progress", "w_lane", "w_comfort"):
             val = getattr(self, name)
             if not np.isfinite(val) or val < 0.0:

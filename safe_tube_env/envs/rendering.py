@@ -39,9 +39,7 @@ class Overlay:
     Each entry is ``(vertices (k, 2), colour name or RGB, line width)``; width 0 fills.
     """
 
-    polygons: list[tuple[FloatArray, str | tuple[int, int, int], int]] = field(
-        default_factory=list
-    )
+    polygons: list[tuple[FloatArray, str | tuple[int, int, int], int]] = field(default_factory=list)
     polylines: list[tuple[FloatArray, str | tuple[int, int, int], int]] = field(
         default_factory=list
     )

@@ -39,6 +39,8 @@ the road truncate.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -54,15 +56,16 @@ from safe_tube_env.envs.config import (
     NoiseConfig,
     resolve_noise,
 )
+from safe_tube_env.envs.kernels import car_features, ego_contacts, reference_arrays
 from safe_tube_env.envs.rendering import Overlay, Renderer
 from safe_tube_env.envs.scenarios import ScenarioSpec, build_scenario
 from safe_tube_env.envs.traffic import Traffic
-from safe_tube_env.geometry.shapes import polygon_distance_one_to_many, rectangle_corners
+from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle, Perception
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["SafeTubeEnv"]
+__all__ = ["SafeTubeEnv", "oracle_residual_bound"]
 
 _OBS_EGO = 9
 _OBS_CAR = 7
@@ -70,6 +73,90 @@ _OBS_CAR = 7
 
 def _wrap(angle: FloatArray | float) -> FloatArray:
     return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+@functools.lru_cache(maxsize=16)
+def oracle_residual_bound(noise: NoiseConfig, config: EnvConfig, v_max: float) -> FloatArray:
+    """Halfwidths (4,) bounding the perceived one-step residual ``x̃⁺ - f(x̃, u)`` (evaluation only).
+
+    Write the true state ``x = (p, v, theta)``, the perception error ``n = (n_p, n_v, n_theta)``
+    (``x̃ = x + n``), the plant input ``u' = (g_a a + w_a, g_delta delta + w_delta)`` and the
+    body-frame displacement ``g(v, u)`` of the bicycle over one step at heading 0. The bicycle is
+    equivariant under rotations (``R(theta)``), so, exactly:
+
+    * ``r_p = R(theta) D + (n_p⁺ - n_p)`` with ``D = g_plant(v, u') - R(n_theta) g(v + n_v, u)``
+      (the perceived position error cancels); every component of ``R(theta) D`` is at most
+      ``|D|`` and reaches it at some heading;
+    * ``r_v = [v⁺ - max(v + n_v + a dt, 0) + n_v] + (n_v⁺ - n_v)``;
+    * ``r_theta = [kappa' l'(v) - kappa l(v + n_v) + 0] + (n_theta⁺ - n_theta)``.
+
+    The change of the error is bounded by ``perception_rate * bound`` (the reflected walk of
+    :meth:`SafeTubeEnv._perception_error`; ``2 bound`` if white). The bracketed terms are
+    maximized over a grid of true speed ``v in [0, v_max]`` (refined near standstill, where the
+    stop and the negative-perceived-speed branches meet), command ``(a, delta)`` over the actuator
+    box, disturbance ``w`` over ``{-1, 0, 1}²`` times its bound, ``n_v`` over five values and
+    ``n_theta`` over the ends of its interval (``|D|`` is largest at an end: for a fixed ``n_v``
+    it grows with the angle between the two displacements). The grid maxima are inflated by 2 %
+    (the functions are smooth or piecewise smooth and the grid is fine; ``tests/test_env.py``
+    checks the bound against random points of the whole box and against env rollouts).
+
+    Parameters
+    ----------
+    noise : NoiseConfig
+        The true world.
+    config : EnvConfig
+        ``dt``, the nominal wheelbase and the actuator box.
+    v_max : float
+        Largest true ego speed covered, m/s.
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        Halfwidths ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). Cached; do not modify.
+    """
+    dt = config.dt
+    act = config.action
+    model = KinematicBicycle(config.wheelbase)
+    plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
+    bound = np.asarray(noise.perception, dtype=float)
+    rate = noise.perception_rate
+    change = 2.0 * bound if rate is None else rate * bound
+    v_grid = np.unique(
+        np.concatenate(
+            (np.linspace(0.0, v_max, 61), np.linspace(0.0, 2.0 * bound[2] + 8.0 * dt, 21))
+        )
+    )
+    v_grid = v_grid[v_grid <= v_max]
+    a = np.unique(np.concatenate((np.linspace(act.a_min, act.a_max, 19), [0.0])))
+    de = np.linspace(-act.delta_max, act.delta_max, 21)
+    w1 = np.array([-1.0, 0.0, 1.0])
+    nv = np.linspace(-bound[2], bound[2], 5)
+    nth = np.array([-bound[3], bound[3]])
+    A, DE, WA, WD, NV, NTH = (
+        g.reshape(-1) for g in np.meshgrid(a, de, w1, w1, nv, nth, indexing="ij")
+    )
+    u_nom = np.stack((A, DE), axis=-1)
+    u_true = np.stack(
+        (
+            noise.accel_gain * A + WA * noise.control[0],
+            noise.steer_gain * DE + WD * noise.control[1],
+        ),
+        axis=-1,
+    )
+    zeros = np.zeros_like(A)
+    worst = np.zeros(3)
+    for v in v_grid:
+        x_true = np.stack((zeros, zeros, np.full_like(A, v), zeros), axis=-1)
+        x_perc = np.stack((zeros, zeros, v + NV, NTH), axis=-1)
+        xp = plant.step(x_true, u_true, dt)
+        f = model.step(x_perc, u_nom, dt)
+        pos = np.hypot(xp[:, 0] - f[:, 0], xp[:, 1] - f[:, 1])
+        vel = np.abs(xp[:, 2] - f[:, 2] + NV)
+        head = np.abs(xp[:, 3] - f[:, 3] + NTH)
+        worst = np.maximum(worst, (pos.max(), vel.max(), head.max()))
+    out = 1.02 * np.array([worst[0], worst[0], worst[1], worst[2]]) + change + 1e-12
+    out.setflags(write=False)
+    return out
 
 
 class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -86,7 +173,8 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         Limits, reward weights and the controllers' nominal wheelbase.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}  # noqa: RUF012 (gym API)
+    _traffic_backend = "auto"  # see safe_tube_env.envs.traffic (tests compare the backends)
 
     def __init__(
         self,
@@ -122,8 +210,13 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._perception: Perception | None = None
         self._last_action = np.zeros(2)
         self._sd = (0.0, 0.0)
-        self._errors: dict[int, FloatArray] = {}
+        self._errors = np.zeros((0, 4))
         self._frenet = (0.0,) * 7
+        self._sizes = np.zeros((0, 2))
+        self._targets = np.zeros(0, dtype=np.intp)
+        self._seen_states = np.zeros((0, 4))
+        self._ref_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        self._road_band = (0.0, 0.0)
 
     # ------------------------------------------------------------------ public
     @property
@@ -148,54 +241,39 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """The episode's reference speed, m/s."""
         return self.spec_scenario.reference_speed
 
+    @property
+    def perception(self) -> Perception:
+        """The latest perception (the same object as ``info["perception"]`` of the last step)."""
+        if self._perception is None:
+            raise RuntimeError("call reset() first")
+        return self._perception
+
     def oracle_noise(self) -> NoiseConfig:
-        """EVALUATION ONLY: the true noise bounds and plant mismatch (controllers must not read it)."""
+        """EVALUATION ONLY: the true noise bounds and plant mismatch (controllers must not read)."""
         return self._noise
 
     def oracle_disturbance_bound(self, v_max: float | None = None) -> FloatArray:
         """EVALUATION ONLY: halfwidths (4,) bounding the one-step residual of perceived states.
 
-        The residual a controller sees is ``r = x̃⁺ - f(x̃, u)`` with ``f`` the nominal model and
-        ``x̃ = x + n`` the perceived state. It splits into three parts, each bounded per component
-        and summed (triangle inequality):
+        The residual a controller sees is ``r = x̃⁺ - f(x̃, u)`` with ``f`` the nominal model,
+        ``x̃ = x + n`` the perceived state and ``u`` the applied command. See
+        :func:`oracle_residual_bound` for the derivation; the bound holds for true speeds in
+        ``[0, v_max]`` (default ``config.v_max``) and any admissible command.
 
-        * plant mismatch ``x⁺ - f(x, u)`` (wheelbase, actuator gains, control disturbance),
-          maximized over a dense grid of speeds, headings, inputs and disturbance corners;
-        * the change of the perception error ``n⁺ - n`` (``rate * bound``; ``2 bound`` if white);
-        * the model's sensitivity to the perception error, ``f(x, u) - f(x + n, u) + n``,
-          maximized over the same grid and the corners of the error box.
+        Parameters
+        ----------
+        v_max : float, optional
+            Largest true ego speed covered, m/s.
 
-        The grid maxima are inflated by 2 % (the functions are smooth; the grid is fine).
+        Returns
+        -------
+        ndarray, shape (4,)
+            Halfwidths ``[p_x, p_y, v, theta]`` (m, m, m/s, rad): ``|r_i| <= bound_i``.
         """
-        nz = self._noise
-        cfg = self.config
-        vm = cfg.v_max if v_max is None else float(v_max)
-        dt = cfg.dt
-        v = np.linspace(0.0, vm, 13)
-        th = np.linspace(-np.pi, np.pi, 16, endpoint=False)
-        a = np.linspace(cfg.action.a_min, cfg.action.a_max, 7)
-        de = np.linspace(-cfg.action.delta_max, cfg.action.delta_max, 9)
-        V, TH, Aa, DE = (g.reshape(-1) for g in np.meshgrid(v, th, a, de, indexing="ij"))
-        x = np.stack((np.zeros_like(V), np.zeros_like(V), V, TH), axis=-1)
-        u = np.stack((Aa, DE), axis=-1)
-        f_nom = self.model.step(x, u, dt)
-        mismatch = np.zeros(4)
-        for wa in (-1.0, 1.0):
-            for wd in (-1.0, 1.0):
-                w = np.array([wa * nz.control[0], wd * nz.control[1]])
-                u_true = np.stack((nz.accel_gain * Aa, nz.steer_gain * DE), axis=-1) + w
-                diff = self._plant.step(x, u_true, dt) - f_nom
-                diff[:, 3] = _wrap(diff[:, 3])
-                mismatch = np.maximum(mismatch, np.abs(diff).max(axis=0))
-        bound = np.asarray(nz.perception, dtype=float)
-        change = 2.0 * bound if nz.perception_rate is None else nz.perception_rate * bound
-        sens = np.zeros(4)
-        for signs in np.array(np.meshgrid(*[[-1.0, 1.0]] * 4)).reshape(4, -1).T:
-            n = signs * bound
-            diff = f_nom - self.model.step(x + n, u, dt) + n
-            diff[:, 3] = _wrap(diff[:, 3])
-            sens = np.maximum(sens, np.abs(diff).max(axis=0))
-        return np.asarray(1.02 * (mismatch + sens) + change, dtype=float)
+        vm = self.config.v_max if v_max is None else float(v_max)
+        if not np.isfinite(vm) or vm <= 0.0:
+            raise ValueError(f"v_max must be a positive finite speed, got {v_max!r}")
+        return oracle_residual_bound(self._noise, self.config, vm).copy()
 
     # --------------------------------------------------------------- gym API
     def reset(
@@ -204,15 +282,23 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Start an episode; ``seed`` fixes the scenario draw, the traffic and all noise."""
         super().reset(seed=seed)
         self._spec = build_scenario(self.scenario, self.np_random)
-        self._traffic = Traffic(self._spec, self.np_random)
+        self._traffic = Traffic(self._spec, self.np_random, backend=self._traffic_backend)
         self._x = np.asarray(self._spec.ego_start, dtype=float)
         self._traffic.set_ego(self._x)
         self._t = 0.0
         self._steps = 0
         self._last_action = np.zeros(2)
-        self._errors = {}
+        self._errors = np.zeros((0, 4))
+        self._sizes = self._traffic.sizes()
+        self._targets = np.array(
+            [i for i, c in enumerate(self._spec.cars) if c.is_target], dtype=np.intp
+        )
+        road = self._spec.ego_road
+        self._ref_arrays = reference_arrays(road.reference)
+        self._road_band = (float(road.d_min), float(road.d_max))
         self.overlay.clear()
-        self._perception = self._perceive()
+        n_draw = 4 * (len(self._spec.cars) + 1)
+        self._perception = self._perceive(self.np_random.uniform(-1.0, 1.0, n_draw))
         collision, min_gap, _ = self._contacts()
         info = self._info(collision, False, min_gap, {})
         return self._observation(self._perception), info
@@ -226,23 +312,36 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         act = np.asarray(action, dtype=float).reshape(-1)
         if act.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {np.shape(action)}")
-        if not np.all(np.isfinite(act)):
+        alpha, beta = float(act[0]), float(act[1])
+        if not (math.isfinite(alpha) and math.isfinite(beta)):
             raise ValueError(f"action must be finite, got {act.tolist()}")
-        act = np.clip(act, -1.0, 1.0)
-        u = self.action_scale.to_physical(act)
+        alpha = min(max(alpha, -1.0), 1.0)
+        beta = min(max(beta, -1.0), 1.0)
+        act = np.array((alpha, beta))
+        # ActionScale.to_physical, in scalars
+        sc = self.config.action
+        a_cmd = alpha * sc.a_max if alpha >= 0.0 else -alpha * sc.a_min
+        d_cmd = beta * sc.delta_max
         nz = self._noise
-        w = self.np_random.uniform(-1.0, 1.0, 2) * np.asarray(nz.control)
-        u_true = np.array([nz.accel_gain * u[0], nz.steer_gain * u[1]]) + w
+        # one draw per step: the control disturbance, then the perception error increments
+        draws = self.np_random.uniform(-1.0, 1.0, 2 + 4 * (len(self._spec.cars) + 1))
+        u_true = np.array(
+            (
+                nz.accel_gain * a_cmd + draws[0] * nz.control[0],
+                nz.steer_gain * d_cmd + draws[1] * nz.control[1],
+            )
+        )
         dt = self.config.dt
-        self._x = self._plant.step(self._x, u_true, dt)
-        self._x[3] = float(_wrap(self._x[3]))
-        self._traffic.set_ego(self._x)
+        x = self._plant.step(self._x, u_true, dt)
+        x[3] = (x[3] + math.pi) % (2.0 * math.pi) - math.pi
+        self._x = x
+        self._traffic.set_ego(x)
         every = round(self.config.traffic_decision_period / dt)
         self._traffic.step(dt, decide=self._steps % every == 0)
         self._t += dt
         self._steps += 1
 
-        self._perception = self._perceive()
+        self._perception = self._perceive(draws[2:])
         collision, min_gap, offroad = self._contacts()
         rewards = self._reward(act, collision, offroad)
         reward = float(sum(rewards.values()))
@@ -256,7 +355,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         info["end_of_road"] = end_of_road
         return self._observation(self._perception), reward, terminated, truncated, info
 
-    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+    def render(self) -> NDArray[np.uint8] | None:
         """Draw the scene (``rgb_array`` returns a (H, W, 3) uint8 frame)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
@@ -292,81 +391,78 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
         Also stores the Frenet coordinates of the true and the perceived ego (``self._frenet``:
         ``s, d, theta_ref`` true and ``d, theta_ref, kappa(s), kappa(s + 20)`` perceived), used by
-        the reward, the termination and the observation.
+        the reward, the termination and the observation. One compiled call
+        (:func:`safe_tube_env.envs.kernels.ego_contacts`).
         """
-        assert self._traffic is not None and self._spec is not None
-        ego = rectangle_corners(
-            self._x[:2], self._x[3], self.config.ego_length, self.config.ego_width
+        assert self._traffic is not None and self._perception is not None
+        assert self._ref_arrays is not None
+        pose0, kappa, length, s0 = self._ref_arrays
+        out = ego_contacts(
+            self._x,
+            self._perception.ego,
+            float(self.config.ego_length),
+            float(self.config.ego_width),
+            self._traffic.states(),
+            self._sizes,
+            pose0,
+            kappa,
+            length,
+            s0,
+            self._road_band[0],
+            self._road_band[1],
         )
-        states = self._traffic.states()
-        if len(states):
-            sizes = self._traffic.sizes()
-            # exact distances only for cars whose bounding-circle lower bound can be the minimum
-            centre = np.hypot(states[:, 0] - self._x[0], states[:, 1] - self._x[1])
-            radius = 0.5 * np.hypot(sizes[:, 0], sizes[:, 1])
-            r_ego = 0.5 * np.hypot(self.config.ego_length, self.config.ego_width)
-            near = np.flatnonzero(centre - radius - r_ego <= centre.min())
-            cars = rectangle_corners(
-                states[near, :2], states[near, 3], sizes[near, 0], sizes[near, 1]
-            )
-            gaps = polygon_distance_one_to_many(ego, cars)  # exactly 0 iff the footprints overlap
-            collision = bool(np.any(gaps <= 0.0))
-            min_gap = float(gaps.min())
-        else:
-            collision, min_gap = False, float("inf")
-        road = self._spec.ego_road
-        assert self._perception is not None
-        pts = np.vstack((self._x[None, :2], self._perception.ego[None, :2], ego))
-        s, d = road.reference.to_frenet(pts)
-        _, _, th_ref, kappa = road.reference.evaluate(np.array([s[0], s[1], s[1] + 20.0]))
-        self._sd = (float(s[0]), float(d[0]))
-        self._frenet = (float(s[0]), float(d[0]), float(th_ref[0]), float(d[1]), float(th_ref[1]),
-                        float(kappa[1]), float(kappa[2]))
-        offroad = bool(np.any((d[2:] < road.d_min) | (d[2:] > road.d_max)))
-        return collision, min_gap, offroad
+        f = out.tolist()
+        self._sd = (f[3], f[4])
+        self._frenet = (f[3], f[4], f[5], f[6], f[7], f[8], f[9])
+        return f[0] > 0.0, f[1], f[2] > 0.0
 
-    def _perception_error(self, key: int) -> FloatArray:
-        """Next perception error of object ``key`` (-1: the ego), bounded by the preset.
+    def _perception_errors(self, draws: FloatArray) -> FloatArray:
+        """Next perception errors of the ego (row 0) and every car (rows 1..), shape (n + 1, 4).
 
-        A bounded random walk: increments uniform in ``rate * bound``, reflected at the bound
-        (or white uniform noise when ``perception_rate`` is None).
+        A bounded random walk per object: increments uniform in ``rate * bound``, reflected at
+        the bound; the first error of an episode is uniform in the bound (and every error is,
+        when ``perception_rate`` is None: white noise). ``draws`` are the uniform numbers in
+        ``[-1, 1]`` of this step, shape (4 (n + 1),).
         """
         bound = np.asarray(self._noise.perception, dtype=float)
         rate = self._noise.perception_rate
-        prev = self._errors.get(key)
-        if rate is None or prev is None:
-            err = self.np_random.uniform(-1.0, 1.0, 4) * bound
+        u = draws.reshape(-1, 4)
+        prev = self._errors
+        if rate is None or prev.shape != u.shape:
+            err = u * bound
         else:
-            err = prev + rate * bound * self.np_random.uniform(-1.0, 1.0, 4)
-            over = err > bound
-            err = np.where(over, 2.0 * bound - err, err)
-            under = err < -bound
-            err = np.where(under, -2.0 * bound - err, err)
+            err = prev + rate * bound * u
+            err = np.where(err > bound, 2.0 * bound - err, err)
+            err = np.where(err < -bound, -2.0 * bound - err, err)
             err = np.clip(err, -bound, bound)
-        self._errors[key] = err
+        self._errors = err
         return err
 
-    def _perceive(self) -> Perception:
+    def _perceive(self, draws: FloatArray) -> Perception:
         assert self._traffic is not None and self._spec is not None
-        ego = self._x + self._perception_error(-1)
+        err = self._perception_errors(draws)  # advanced for every car, in range or not
+        ego = self._x + err[0]
         states = self._traffic.states()
-        sizes = self._traffic.sizes()
-        obstacles = []
-        for i in range(len(states)):
-            err = self._perception_error(i)  # advanced for every car, in range or not
-            if np.hypot(*(states[i, :2] - self._x[:2])) > self.config.sensor_range:
-                continue
-            obstacles.append(
-                PerceivedObstacle(
-                    state=states[i] + err,
-                    length=float(sizes[i, 0]),
-                    width=float(sizes[i, 1]),
-                    lane=self._traffic.lane_of(i),
-                )
+        perceived = states + err[1:]
+        if len(states):
+            dist = np.hypot(states[:, 0] - self._x[0], states[:, 1] - self._x[1])
+            seen = np.flatnonzero(dist <= self.config.sensor_range)
+        else:
+            seen = np.zeros(0, dtype=np.intp)
+        sizes = self._sizes.tolist()
+        obstacles = tuple(
+            PerceivedObstacle(
+                state=perceived[i],
+                length=sizes[i][0],
+                width=sizes[i][1],
+                lane=self._traffic.lane_of(i),
             )
+            for i in seen.tolist()
+        )
+        self._seen_states = perceived[seen]
         return Perception(
             ego=ego,
-            obstacles=tuple(obstacles),
+            obstacles=obstacles,
             road=self._spec.ego_road,
             time=self._t,
             ego_length=self.config.ego_length,
@@ -376,42 +472,26 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _observation(self, p: Perception) -> NDArray[np.float32]:
         road = p.road
-        x, y, v, th = p.ego
+        v, th = float(p.ego[2]), float(p.ego[3])
         _, _, _, d, th_ref, k_ref, k_ahead = self._frenet
         d_lane = min(road.lane_offsets, key=lambda o: abs(o - d))
         w = road.lane_width
         v_ref = self.spec_scenario.reference_speed
-        obs = np.zeros(self.observation_space.shape, dtype=np.float64)
+        d_min, d_max = self._road_band
+        k = self.config.n_obstacles_obs
+        obs = np.empty(_OBS_EGO + _OBS_CAR * k, dtype=np.float64)
         obs[:_OBS_EGO] = (
             v / 20.0,
             v_ref / 20.0,
-            _wrap(th - th_ref),
+            (th - th_ref + math.pi) % (2.0 * math.pi) - math.pi,
             d / w,
             (d - d_lane) / w,
-            (road.d_max - d) / w,
-            (d - road.d_min) / w,
+            (d_max - d) / w,
+            (d - d_min) / w,
             20.0 * k_ref,
             20.0 * k_ahead,
         )
-        if p.obstacles and self.config.n_obstacles_obs:
-            st = np.array([o.state for o in p.obstacles])
-            rel = st[:, :2] - p.ego[:2]
-            order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]))[: self.config.n_obstacles_obs]
-            c, sn = np.cos(th), np.sin(th)
-            for j, i in enumerate(order):
-                dv = st[i, 2] * np.array([np.cos(st[i, 3]), np.sin(st[i, 3])]) - v * np.array(
-                    [c, sn]
-                )
-                base = _OBS_EGO + _OBS_CAR * j
-                obs[base : base + _OBS_CAR] = (
-                    1.0,
-                    (c * rel[i, 0] + sn * rel[i, 1]) / 50.0,
-                    (-sn * rel[i, 0] + c * rel[i, 1]) / 50.0,
-                    (c * dv[0] + sn * dv[1]) / 20.0,
-                    (-sn * dv[0] + c * dv[1]) / 20.0,
-                    np.cos(st[i, 3] - th),
-                    np.sin(st[i, 3] - th),
-                )
+        obs[_OBS_EGO:] = car_features(p.ego, self._seen_states, k).reshape(-1)
         return np.clip(obs, -10.0, 10.0).astype(np.float32)
 
     def _reward(self, act: FloatArray, collision: bool, offroad: bool) -> dict[str, float]:
@@ -451,8 +531,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _target_distance(self) -> float:
         """True centre distance to the scenario's target car, m (inf if none)."""
         assert self._traffic is not None
-        states = self._traffic.states()
-        idx = [i for i, c in enumerate(self._traffic.cars) if c.spec.is_target]
-        if not idx:
+        if not len(self._targets):
             return float("inf")
-        return float(np.min(np.hypot(*(states[idx, :2] - self._x[:2]).T)))
+        st = self._traffic.states()[self._targets]
+        return float(np.min(np.hypot(st[:, 0] - self._x[0], st[:, 1] - self._x[1])))

@@ -185,21 +185,30 @@ def _random(rng: np.random.Generator) -> ScenarioSpec:
         base = _intersection(rng)
         speed = float(rng.uniform(3.0, 8.0))
         t_arr = _arrival_time(50.0, v_ref, 2.7, 0.05) + rng.uniform(-1.5, 1.5)
-        car = TrafficCar("cross", int(rng.integers(0, 2)), 100.0 - speed * t_arr, speed,
-                         kind="constant", is_target=True)
+        car = TrafficCar(
+            "cross",
+            int(rng.integers(0, 2)),
+            100.0 - speed * t_arr,
+            speed,
+            kind="constant",
+            is_target=True,
+        )
         extra = tuple(
             TrafficCar("main", 1, float(rng.uniform(-30.0, 120.0)), float(rng.uniform(5, 20)))
             for _ in range(int(rng.integers(0, 3)))
         )
         return ScenarioSpec(
-            "random", base.roads, base.ego_start[:2] + (v0, 0.0), v_ref, (car, *extra), 12.0
+            "random", base.roads, (*base.ego_start[:2], v0, 0.0), v_ref, (car, *extra), 12.0
         )
     if kind == "curve":
         radius = float(rng.uniform(60.0, 200.0))
         sign = float(rng.choice([-1.0, 1.0]))
         ref = ReferenceLine(
-            [Segment(30.0), Segment(radius * float(rng.uniform(0.5, 2.0)), sign / radius),
-             Segment(150.0)]
+            [
+                Segment(30.0),
+                Segment(radius * float(rng.uniform(0.5, 2.0)), sign / radius),
+                Segment(150.0),
+            ]
         )
     else:
         ref = ReferenceLine([Segment(600.0)])
@@ -217,8 +226,15 @@ def _random(rng: np.random.Generator) -> ScenarioSpec:
         parked = lane == 0 and rng.uniform() < 0.15
         speed = 0.0 if parked else float(rng.uniform(4.0, 18.0))
         cars_list.append(
-            TrafficCar("main", lane, s, speed, kind="parked" if parked else "idm",
-                       target_speed=speed, is_target=lane == 0)
+            TrafficCar(
+                "main",
+                lane,
+                s,
+                speed,
+                kind="parked" if parked else "idm",
+                target_speed=speed,
+                is_target=lane == 0,
+            )
         )
     return ScenarioSpec(
         "random", (RoadSpec("main", road),), _start_on(ref, 0.0, v0), v_ref, tuple(cars_list), 15.0

@@ -45,6 +45,23 @@ Until the window holds ``min_points`` points the conservative prior box
 
 The learner records how often the residual of each update fell inside the bound that ``bound``
 would have returned at that state just before the update (``coverage``).
+
+Window and calibration
+----------------------
+On SafeTube rollouts the residual of a perceived transition is dominated by the perception
+error, a bounded random walk per episode (``NoiseConfig.perception_rate``): a bias that drifts
+slowly in time and is *not* a function of ``[v, theta]``.  With a long window (200 points,
+10 s) the GP averages over several bias levels: its mean lags the current bias while the fitted
+noise variance reflects only the fast part.  That window, first fitted at 20 points, covered
+97-99 % of the residuals jointly at ``3 sigma`` when reset per episode (below the 98 % goal in
+some rollouts; a fit on 20 points often explains noise by short length scales) and 79-96 %
+when carried across episodes.  The defaults (``n_max = 50``, first fit at 30 points, refit every 100
+updates) keep the GP local in time; ``benchmarks/gp.py`` measures >= 99 % joint coverage at
+``c = 3`` on the curve and overtake scenarios (``benchmarks/results/gp.md``).  A new episode
+draws a new bias, so call :meth:`DisturbanceGP.reset` at episode boundaries (the safety shield
+does); carried across episodes, the window predicts the previous episode's bias for a while.
+Conformal calibration (``calibration="conformal"``) remains available as a distribution-free
+safeguard; on these rollouts its quantile rarely exceeds ``c`` and the box barely changes.
 """
 
 from __future__ import annotations
@@ -113,10 +130,16 @@ class GPConfig:
         Feed ``theta`` (index 3) as ``(cos theta, sin theta)`` with one shared length scale
         (periodic kernel, see the module docstring).  Without it the raw angle in rad is used.
     n_max : int
-        Sliding-window size (points kept).
+        Sliding-window size (points kept; default 50, i.e. 2.5 s of 0.05 s steps).  The window
+        is short on purpose: on the environment most of the residual is the perception error,
+        a slowly drifting bias that is not a function of the GP inputs.  A short window keeps the
+        GP local in time, so its mean follows the current bias and its noise variance the
+        current spread (see "Window and calibration" in the module docstring).
     min_points : int
         Window size from which the GP bound replaces the prior box, and at which the first
-        hyperparameter fit happens.  ``1 <= min_points <= n_max``.
+        hyperparameter fit happens (default 30: a marginal-likelihood fit on fewer points tends
+        to explain the noise with short length scales and is overconfident).
+        ``1 <= min_points <= n_max``.
     c : float
         Width of the bound in predictive standard deviations (default 3).
     prior_halfwidth : tuple of 4 float
@@ -144,8 +167,9 @@ class GPConfig:
     fit_max_points : int or None
         The likelihood of a fit is evaluated on at most this many window points, evenly strided
         in time (oldest and newest included); ``None`` uses the whole window.  An evaluation
-        costs ``O(m^3)``: with the default 100 of 200 points a fit takes about 8x less time,
-        which keeps the occasional refit step well inside a 50 ms control period.
+        costs ``O(m^3)``: with 100 of 200 points a fit takes about 8x less time, which keeps
+        the occasional refit step well inside a 50 ms control period (the default window of 50
+        points is fitted whole).
     calibration : {"none", "conformal"}
         ``"conformal"`` widens the bound to ``max(c, q)`` sigmas with ``q`` the online conformal
         quantile of recent joint normalized residual scores (see the module docstring).
@@ -157,8 +181,8 @@ class GPConfig:
 
     feature_indices: tuple[int, ...] = (2, 3)
     embed_angle: bool = True
-    n_max: int = 200
-    min_points: int = 20
+    n_max: int = 50
+    min_points: int = 30
     c: float = 3.0
     prior_halfwidth: tuple[float, ...] = (0.5, 0.5, 0.5, 0.2)
     length_scale_init: tuple[float, ...] | None = None
