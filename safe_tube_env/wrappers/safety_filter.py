@@ -307,6 +307,14 @@ class SafetyFilter:
             if config.prediction is not None
             else PredictionConfig(state_uncertainty=config.sensor_accuracy)
         )
+        # plans the car can follow: the planner's acceleration limits clamped to 90 % of the
+        # actuator box (the planner's defaults allow -8..4 m/s²)
+        cp = config.planner
+        self.planner_config = replace(
+            cp,
+            a_min=max(cp.a_min, 0.9 * float(self.u_low[0])),
+            a_max=min(cp.a_max, 0.9 * float(self.u_high[0])),
+        )
         self._mpc: TubeMPC | NominalMPC | None = None
         self._planner: FrenetPlanner | None = None
         self._gp: DisturbanceGP | None = None
@@ -335,7 +343,7 @@ class SafetyFilter:
             cls = TubeMPC if self.config.robust else NominalMPC
             self._mpc = cls(self.mpc_config)
         if self._planner is None:
-            self._planner = FrenetPlanner(self.config.planner)
+            self._planner = FrenetPlanner(self.planner_config)
         if self._gp is None:
             self._gp = DisturbanceGP(self.config.gp)
         return self._mpc, self._planner, self._gp
@@ -532,7 +540,7 @@ class SafetyFilter:
 
         # 2. prediction over the planning horizon
         t0 = time.perf_counter()
-        cfg_p = self.config.planner
+        cfg_p = self.planner_config
         occ = predict(perception.obstacles, cfg_p.horizon, cfg_p.dt, self.prediction_config)
         timings["prediction"] = time.perf_counter() - t0
 
@@ -540,7 +548,12 @@ class SafetyFilter:
         t0 = time.perf_counter()
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
+            # the plan starts from the commanded acceleration; a standing car pressing the
+            # brake does not decelerate (a negative start at v = 0 would make every candidate
+            # reverse)
             a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
+            if x[2] < 1.0:
+                a_now = max(a_now, 0.0)
             self._plan = planner.plan(
                 self._frenet(perception, x, a_now),
                 occ,
