@@ -146,3 +146,28 @@ def test_bad_segments() -> None:
         Segment(-1.0)
     with pytest.raises(ValueError, match="at least one"):
         ReferenceLine([])
+
+
+def test_offroad_polygons_cover_the_offroad_band_on_a_tight_bend() -> None:
+    """Every point just outside the road (both sides, sampled in the Frenet frame on a 30 m
+    radius bend) lies in one of the quadrilaterals: the chords are pushed in by the sagitta."""
+    from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+
+    ref = ReferenceLine([Segment(20.0), Segment(60.0, 1.0 / 30.0), Segment(20.0)])
+    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, shoulder=1.0)
+    quads = road.offroad_polygons(0.0, 100.0, ds=8.0, depth=5.0)
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.5, 99.5, 4000)
+    side = rng.random(4000) < 0.5
+    off = rng.uniform(1e-3, 4.0, 4000)
+    d = np.where(side, road.d_max + off, road.d_min - off)
+    x, y, _ = ref.frenet_to_cartesian(s, d)
+    pts = np.column_stack((x, y))
+    inside = np.zeros(len(pts), dtype=bool)
+    for q in quads:
+        e = np.roll(q, -1, axis=0) - q
+        cross = e[None, :, 0] * (pts[:, None, 1] - q[None, :, 1]) - e[None, :, 1] * (
+            pts[:, None, 0] - q[None, :, 0]
+        )
+        inside |= np.all(cross >= -1e-9, axis=1) | np.all(cross <= 1e-9, axis=1)
+    assert inside.all(), f"{(~inside).sum()} off-road points not covered"

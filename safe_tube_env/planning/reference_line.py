@@ -312,7 +312,11 @@ class Road:
     ) -> list[FloatArray]:
         """Convex quadrilaterals covering the area just outside the road between ``s0`` and ``s1``.
 
-        Used as obstacles for IRIS so that the convex free region stays on the road.
+        Used as obstacles for IRIS so that the convex free region stays on the road. Each
+        quadrilateral's road-side edge is a chord of the road edge; on the inner side of a bend
+        a chord runs outside the edge by up to the sagitta ``ds² |kappa_e| / 8``
+        (``kappa_e`` the edge curvature), so the road-side points are moved that far toward the
+        road: the quadrilaterals cover the whole off-road band (sound for IRIS).
 
         Parameters
         ----------
@@ -329,9 +333,15 @@ class Road:
         """
         n = max(1, int(np.ceil((s1 - s0) / ds)))
         s = np.linspace(s0, s1, n + 1)
+        step = (s1 - s0) / n
+        kappa = float(np.max(np.abs(self.reference._kappa)))
         out: list[FloatArray] = []
         for edge, sign in ((self.d_max, 1.0), (self.d_min, -1.0)):
-            xi, yi, _ = self.reference.frenet_to_cartesian(s, np.full_like(s, edge))
+            # curvature of the edge offset curve is kappa / (1 - kappa d); its chord sagitta
+            k_edge = kappa / max(1e-3, 1.0 - kappa * abs(edge))
+            chord = step * (1.0 + kappa * abs(edge))  # edge arc length of one piece
+            sag = chord * chord * k_edge / 8.0
+            xi, yi, _ = self.reference.frenet_to_cartesian(s, np.full_like(s, edge - sign * sag))
             xo, yo, _ = self.reference.frenet_to_cartesian(s, np.full_like(s, edge + sign * depth))
             for j in range(n):
                 quad = np.array(

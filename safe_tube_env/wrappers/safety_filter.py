@@ -295,7 +295,8 @@ class SafetyFilter:
                 perception_error=(config.sensor_accuracy[0], config.sensor_accuracy[1]),
                 perception_heading_error=float(config.sensor_accuracy[3]),
                 W_frame="heading",
-                w_quantum_ratio=1.15,
+                w_quantum_ratio=1.25,
+                speed_quantum=1.0,
                 v_floor=8.0,
                 nominal_heading_error=0.05,
             )
@@ -332,6 +333,7 @@ class SafetyFilter:
         self._step = 0
         self._a_brake = 0.9 * float(self.u_low[0])
         self._last_x_ref: FloatArray | None = None
+        self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
         if self._mpc is not None:
             self._mpc.reset()
         if self._gp is not None:
@@ -475,6 +477,22 @@ class SafetyFilter:
         )
         return bool(plan.feasible), plan
 
+    def _offroad(self, road: Any, s0: float, s1: float) -> list[FloatArray]:
+        """Off-road quadrilaterals meeting ``[s0, s1]`` (8 m pieces, cached per road)."""
+        ds = 8.0
+        cached = self._offroad_cache
+        if cached is None or cached[0] is not road:
+            lo = -50.0
+            hi = road.reference.length + 50.0 + self.config.iris_range
+            quads = road.offroad_polygons(lo, hi, ds=ds, depth=10.0)
+            n = len(quads) // 2
+            starts = np.linspace(lo, hi, n + 1)[:-1]
+            cached = (road, np.concatenate((starts, starts)), quads, (hi - lo) / n)
+            self._offroad_cache = cached
+        _, starts, quads, step = cached
+        keep = np.flatnonzero((starts <= s1) & (starts + step >= s0))
+        return [quads[i] for i in keep]
+
     def _iris_region(
         self, perception: Perception, occ: Occupancy, required: FloatArray
     ) -> tuple[HPolytope, str]:
@@ -483,8 +501,8 @@ class SafetyFilter:
         # one convex hull per car over the horizon (sound, and IRIS cost grows with the count)
         obstacles = [h for h in occ.obstacle_hulls(0.0, N * self.dt) if len(h) >= 3]
         s_ego, _ = perception.road.reference.to_frenet(x[:2])
-        obstacles += perception.road.offroad_polygons(
-            float(s_ego) - 20.0, float(s_ego) + self.config.iris_range, ds=8.0, depth=10.0
+        obstacles += self._offroad(
+            perception.road, float(s_ego) - 20.0, float(s_ego) + self.config.iris_range
         )
         R = self.config.iris_range
         domain = HPolytope.from_box(x[:2] - R, x[:2] + R)
