@@ -377,8 +377,14 @@ def summarize(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
-    """Paper-style figures from one recorded episode per scenario and controller (seed 0)."""
+def draw_figures(
+    out: Path, max_steps: int, gif: bool, seeds: dict[str, int] | None = None
+) -> list[Path]:
+    """Paper-style figures from one recorded episode per scenario and controller.
+
+    ``seeds`` maps a scenario to the seed shown (default 0), e.g. the seed on which the nominal
+    MPC came closest to a car (see :func:`closest_call_seeds`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -386,13 +392,14 @@ def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
 
     files: list[Path] = []
     for scen in SCENARIOS:
+        seed = (seeds or {}).get(scen, 0)
         recs = {
             c: run_episode(
                 {
                     "scenario": scen,
                     "noise": "paper",
                     "controller": c,
-                    "seed": 0,
+                    "seed": seed,
                     "trajectory": True,
                     "max_steps": max_steps,
                 }
@@ -413,7 +420,8 @@ def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
             if tg.size:
                 ax.plot(tg[:, 0], tg[:, 1], color="tab:red", lw=1.5, label="target")
             ax.set_title(
-                f"{scen}, {ctrl} MPC: collision={rec['collision']}, min gap {rec['min_gap']:.2f} m"
+                f"{scen} (seed {seed}), {ctrl} MPC: collision={rec['collision']}, "
+                f"min gap {rec['min_gap']:.2f} m"
             )
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_ylabel("y [m]")
@@ -431,7 +439,7 @@ def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
             ax.plot(tr["t"], tr["v"], label=f"{ctrl} MPC")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("true speed [m/s]")
-        ax.set_title(f"{scen}: velocity profiles (paper noise, seed 0)")
+        ax.set_title(f"{scen}: velocity profiles (paper noise, seed {seed})")
         ax.legend()
         fig.tight_layout()
         f = out / f"velocity_{scen}.png"
@@ -449,7 +457,9 @@ def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
             ax.set_ylim(0, 40)
             ax.set_xlabel("t [s]")
             ax.set_ylabel("distance to target [m]")
-            ax.set_title("intersection: perceived and actual centre distance to the crossing car")
+            ax.set_title(
+                f"intersection (seed {seed}): perceived and actual distance to the crossing car"
+            )
             ax.legend(fontsize=8)
             fig.tight_layout()
             f = out / "distance_intersection.png"
@@ -457,11 +467,25 @@ def draw_figures(out: Path, max_steps: int, gif: bool) -> list[Path]:
             plt.close(fig)
             files.append(f)
         if gif:
-            files.append(record_gif(scen, out / f"episode_{scen}.gif", max_steps))
+            files.append(record_gif(scen, out / f"episode_{scen}.gif", max_steps, seed=seed))
     return files
 
 
-def record_gif(scenario: str, path: Path, max_steps: int, every: int = 3) -> Path:
+def closest_call_seeds(records: list[dict[str, Any]]) -> dict[str, int]:
+    """Per scenario, the seed of the paper-noise nominal episode with the smallest true gap."""
+    out: dict[str, int] = {}
+    for scen in SCENARIOS:
+        g = [
+            r
+            for r in records
+            if r["scenario"] == scen and r["noise"] == "paper" and r["controller"] == "nominal"
+        ]
+        if g:
+            out[scen] = int(min(g, key=lambda r: r["min_gap"])["seed"])
+    return out
+
+
+def record_gif(scenario: str, path: Path, max_steps: int, every: int = 3, seed: int = 0) -> Path:
     """One tube-MPC episode rendered with the shield overlays, as an animated GIF."""
     import gymnasium as gym
     from PIL import Image
@@ -472,7 +496,7 @@ def record_gif(scenario: str, path: Path, max_steps: int, every: int = 3) -> Pat
 
     env = gym.make("SafeTube-v0", scenario=scenario, noise="paper", render_mode="rgb_array")
     agent = TubeMPCAgent(env)
-    obs, _ = env.reset(seed=0)
+    obs, _ = env.reset(seed=seed)
     frames = []
     for k in range(max_steps):
         action, _ = agent.predict(obs)
@@ -537,7 +561,8 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "results.md").write_text(header + table)
     print(header + table)
     if args.figures:
-        files = draw_figures(args.out, args.max_steps, args.gif)
+        seeds = closest_call_seeds(records)
+        files = draw_figures(args.out, args.max_steps, args.gif, seeds)
         print("figures:", ", ".join(str(f) for f in files))
     return 0
 
