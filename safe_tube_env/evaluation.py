@@ -73,33 +73,19 @@ def oracle_heading_frame_table(
     tuple of rows ``(v_hi, h_lon, h_lat, h_v, h_theta)`` (m/s, m, m, m/s, rad per step)
     """
     from safe_tube_env.dynamics import KinematicBicycle
+    from safe_tube_env.envs.safe_tube_env import oracle_grid
 
     base = env.unwrapped
     noise, config = base.oracle_noise(), base.config
-    dt, act = config.dt, config.action
+    dt = config.dt
     model = KinematicBicycle(config.wheelbase)
     plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
     bound = np.asarray(noise.perception, dtype=float)
     rate = noise.perception_rate
     change = 2.0 * bound if rate is None else rate * bound
     vm = float(base.reference_speed + 3.0 if v_max is None else v_max)
-    a = np.unique(np.concatenate((np.linspace(act.a_min, act.a_max, 13), [0.0])))
-    de = np.linspace(-act.delta_max, act.delta_max, 15)
-    w1 = np.array([-1.0, 0.0, 1.0])
-    nv = np.linspace(-bound[2], bound[2], 5)
-    nth = np.linspace(-bound[3], bound[3], 5)
-    A, DE, WA, WD, NV, NTH = (
-        g.reshape(-1) for g in np.meshgrid(a, de, w1, w1, nv, nth, indexing="ij")
-    )
-    u_nom = np.stack((A, DE), axis=-1)
-    u_true = np.stack(
-        (
-            noise.accel_gain * A + WA * noise.control[0],
-            noise.steer_gain * DE + WD * noise.control[1],
-        ),
-        axis=-1,
-    )
-    zeros = np.zeros_like(A)
+    NV, NTH, u_nom, u_true = oracle_grid(noise, config, n_accel=13, n_steer=15, n_heading=5)
+    zeros = np.zeros_like(NV)
     tilts = np.linspace(-frame_tilt, frame_tilt, 9)
     rows = []
     worst = np.zeros(4)
@@ -108,7 +94,7 @@ def oracle_heading_frame_table(
     for v_hi in v_edges:
         worst = np.zeros(4)
         for v in np.linspace(v_lo, v_hi, 9):
-            x_true = np.stack((zeros, zeros, np.full_like(A, v), zeros), axis=-1)
+            x_true = np.stack((zeros, zeros, np.full_like(NV, v), zeros), axis=-1)
             x_perc = np.stack((zeros, zeros, v + NV, NTH), axis=-1)
             xp = plant.step(x_true, u_true, dt)
             f = model.step(x_perc, u_nom, dt)

@@ -75,6 +75,43 @@ def _wrap(angle: FloatArray | float) -> FloatArray:
     return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+def oracle_grid(
+    noise: NoiseConfig, config: EnvConfig, n_accel: int, n_steer: int, n_heading: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """EVALUATION ONLY: the grid the oracle residual bounds are maximized over.
+
+    Commands ``(a, delta)`` over the actuator box (``n_accel`` accelerations plus 0, ``n_steer``
+    steering angles), the control disturbance over ``{-1, 0, 1}²`` times its bound, the speed
+    error over 5 values and the heading error over ``n_heading`` values of its interval.
+
+    Returns
+    -------
+    n_v, n_theta : ndarray, shape (m,)
+        Perception errors of speed (m/s) and heading (rad).
+    u_nom, u_true : ndarray, shape (m, 2)
+        The command the model sees and the one the plant applies (gains and disturbance).
+    """
+    act = config.action
+    bound = np.asarray(noise.perception, dtype=float)
+    a = np.unique(np.concatenate((np.linspace(act.a_min, act.a_max, n_accel), [0.0])))
+    de = np.linspace(-act.delta_max, act.delta_max, n_steer)
+    w1 = np.array([-1.0, 0.0, 1.0])
+    nv = np.linspace(-bound[2], bound[2], 5)
+    nth = np.linspace(-bound[3], bound[3], n_heading)
+    A, DE, WA, WD, NV, NTH = (
+        g.reshape(-1) for g in np.meshgrid(a, de, w1, w1, nv, nth, indexing="ij")
+    )
+    u_nom = np.stack((A, DE), axis=-1)
+    u_true = np.stack(
+        (
+            noise.accel_gain * A + WA * noise.control[0],
+            noise.steer_gain * DE + WD * noise.control[1],
+        ),
+        axis=-1,
+    )
+    return NV, NTH, u_nom, u_true
+
+
 @functools.lru_cache(maxsize=16)
 def oracle_residual_bound(noise: NoiseConfig, config: EnvConfig, v_max: float) -> FloatArray:
     """Halfwidths (4,) bounding the perceived one-step residual ``x̃⁺ - f(x̃, u)`` (evaluation only).
@@ -115,7 +152,6 @@ def oracle_residual_bound(noise: NoiseConfig, config: EnvConfig, v_max: float) -
         Halfwidths ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). Cached; do not modify.
     """
     dt = config.dt
-    act = config.action
     model = KinematicBicycle(config.wheelbase)
     plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
     bound = np.asarray(noise.perception, dtype=float)
@@ -127,26 +163,11 @@ def oracle_residual_bound(noise: NoiseConfig, config: EnvConfig, v_max: float) -
         )
     )
     v_grid = v_grid[v_grid <= v_max]
-    a = np.unique(np.concatenate((np.linspace(act.a_min, act.a_max, 19), [0.0])))
-    de = np.linspace(-act.delta_max, act.delta_max, 21)
-    w1 = np.array([-1.0, 0.0, 1.0])
-    nv = np.linspace(-bound[2], bound[2], 5)
-    nth = np.array([-bound[3], bound[3]])
-    A, DE, WA, WD, NV, NTH = (
-        g.reshape(-1) for g in np.meshgrid(a, de, w1, w1, nv, nth, indexing="ij")
-    )
-    u_nom = np.stack((A, DE), axis=-1)
-    u_true = np.stack(
-        (
-            noise.accel_gain * A + WA * noise.control[0],
-            noise.steer_gain * DE + WD * noise.control[1],
-        ),
-        axis=-1,
-    )
-    zeros = np.zeros_like(A)
+    NV, NTH, u_nom, u_true = oracle_grid(noise, config, n_accel=19, n_steer=21, n_heading=2)
+    zeros = np.zeros_like(NV)
     worst = np.zeros(3)
     for v in v_grid:
-        x_true = np.stack((zeros, zeros, np.full_like(A, v), zeros), axis=-1)
+        x_true = np.stack((zeros, zeros, np.full_like(NV, v), zeros), axis=-1)
         x_perc = np.stack((zeros, zeros, v + NV, NTH), axis=-1)
         xp = plant.step(x_true, u_true, dt)
         f = model.step(x_perc, u_nom, dt)
