@@ -37,25 +37,13 @@ from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from safe_tube_env.evaluation import code_fingerprint
+
 ALGOS = ("ppo", "sac")
 
 
 def _tag(algo: str, shielded: bool) -> str:
     return f"{algo}_{'shielded' if shielded else 'unshielded'}"
-
-
-def code_fingerprint() -> str:
-    """SHA-256 (first 12 hex digits) of the package's Python sources, to tie results to code."""
-    import hashlib
-
-    import safe_tube_env
-
-    root = Path(safe_tube_env.__file__).parent
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:12]
 
 
 def _setup_worker() -> None:

@@ -37,22 +37,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-import safe_tube_env
+import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.evaluation import code_fingerprint
 from safe_tube_env.wrappers import TubeMPCShield
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
-
-
-def code_fingerprint() -> str:
-    """SHA-256 (first 12 hex digits) of the package's Python sources, to tie results to code."""
-    import hashlib
-
-    root = Path(safe_tube_env.__file__).parent
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:12]
 
 
 def rss_mb() -> float:

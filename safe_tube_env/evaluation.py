@@ -38,6 +38,21 @@ CONTROLLERS = ("nominal", "tube", "tube-oracle")
 NOISES = ("paper", "strong", "extreme")
 
 
+# ----------------------------------------------------------------------------- provenance
+def code_fingerprint() -> str:
+    """SHA-256 (first 12 hex digits) of the package's Python sources, to tie results to code."""
+    import hashlib
+
+    import safe_tube_env
+
+    root = Path(safe_tube_env.__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 # ----------------------------------------------------------------------------- statistics
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """95 % Wilson score interval of a binomial proportion ``k / n`` (``(0, 1)`` for n = 0)."""
@@ -72,17 +87,12 @@ def oracle_heading_frame_table(
     -------
     tuple of rows ``(v_hi, h_lon, h_lat, h_v, h_theta)`` (m/s, m, m, m/s, rad per step)
     """
-    from safe_tube_env.dynamics import KinematicBicycle
-    from safe_tube_env.envs.safe_tube_env import oracle_grid
+    from safe_tube_env.envs.safe_tube_env import oracle_grid, oracle_models
 
     base = env.unwrapped
     noise, config = base.oracle_noise(), base.config
     dt = config.dt
-    model = KinematicBicycle(config.wheelbase)
-    plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
-    bound = np.asarray(noise.perception, dtype=float)
-    rate = noise.perception_rate
-    change = 2.0 * bound if rate is None else rate * bound
+    model, plant, _, change = oracle_models(noise, config)
     vm = float(base.reference_speed + 3.0 if v_max is None else v_max)
     NV, NTH, u_nom, u_true = oracle_grid(noise, config, n_accel=13, n_steer=15, n_heading=5)
     zeros = np.zeros_like(NV)

@@ -75,6 +75,19 @@ def _wrap(angle: FloatArray | float) -> FloatArray:
     return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+def oracle_models(
+    noise: NoiseConfig, config: EnvConfig
+) -> tuple[KinematicBicycle, KinematicBicycle, FloatArray, FloatArray]:
+    """EVALUATION ONLY: nominal model, true plant, perception bound (4,) and its per-step change
+    (4,) (``perception_rate * bound``; ``2 bound`` for white noise)."""
+    model = KinematicBicycle(config.wheelbase)
+    plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
+    bound = np.asarray(noise.perception, dtype=float)
+    rate = noise.perception_rate
+    change = 2.0 * bound if rate is None else rate * bound
+    return model, plant, bound, change
+
+
 def oracle_grid(
     noise: NoiseConfig, config: EnvConfig, n_accel: int, n_steer: int, n_heading: int
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -152,11 +165,7 @@ def oracle_residual_bound(noise: NoiseConfig, config: EnvConfig, v_max: float) -
         Halfwidths ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). Cached; do not modify.
     """
     dt = config.dt
-    model = KinematicBicycle(config.wheelbase)
-    plant = KinematicBicycle(noise.wheelbase if noise.wheelbase is not None else config.wheelbase)
-    bound = np.asarray(noise.perception, dtype=float)
-    rate = noise.perception_rate
-    change = 2.0 * bound if rate is None else rate * bound
+    model, plant, bound, change = oracle_models(noise, config)
     v_grid = np.unique(
         np.concatenate(
             (np.linspace(0.0, v_max, 61), np.linspace(0.0, 2.0 * bound[2] + 8.0 * dt, 21))
