@@ -125,6 +125,21 @@ def test_emergency_stop_plan_brakes_in_lane() -> None:
     np.testing.assert_allclose(slow.d, 1.0)
 
 
+def test_emergency_stop_plan_keeps_speed_for_the_cruise_time_then_brakes() -> None:
+    """Closed form: s = s0 + v0 t for t <= T_c, then s0 + v0 T_c + v0 tb - 4 tb² (a_min = -8)
+    until the stop; the offset is held."""
+    ego = FrenetState(s=5.0, s_dot=12.0, d=0.6)
+    plan = emergency_stop_plan(ego, TWO_LANES, cruise_time=1.5)
+    assert plan.emergency and plan.feasible
+    tb = np.clip(plan.t - 1.5, 0.0, 12.0 / 8.0)
+    s_true = 5.0 + 12.0 * np.minimum(plan.t, 1.5) + 12.0 * tb - 4.0 * tb**2
+    np.testing.assert_allclose(plan.s, s_true, atol=1e-9)
+    np.testing.assert_allclose(plan.s_dot, np.maximum(12.0 - 8.0 * (plan.t - 1.5).clip(0), 0.0))
+    np.testing.assert_allclose(plan.d, 0.6)
+    with pytest.raises(ValueError, match="cruise_time"):
+        emergency_stop_plan(ego, TWO_LANES, cruise_time=-1.0)
+
+
 def test_config_validation_and_dt_mismatch() -> None:
     with pytest.raises(ValueError, match="multiple of dt"):
         PlannerConfig(terminal_times=(3.05,))

@@ -11,10 +11,16 @@ import pytest
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+from safe_tube_env.backup_envelope import envelope_polygons
 from safe_tube_env.control.mpc import error_in_tube
 from safe_tube_env.envs.safe_tube_env import SafeTubeEnv
+from safe_tube_env.geometry import HPolytope
+from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
+from safe_tube_env.learning import DisturbanceBound
 from safe_tube_env.perception import PerceivedObstacle, Perception
+from safe_tube_env.planning.frenet_planner import emergency_stop_plan
 from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.prediction import predict
 from safe_tube_env.wrappers import SafetyFilter, ShieldConfig, TubeMPCShield
 
 
@@ -219,16 +225,17 @@ def _filter(**changes: float) -> SafetyFilter:
 def test_backup_may_not_come_to_rest_in_a_crossing_cars_path() -> None:
     """The crossing car arrives ~6.5 s from now, after the 4 s planning horizon. Where full
     throttle has a braking backup that stops inside the crossing lane, it is accepted without
-    the rest check and refused with it (maximum braking, no backup to track)."""
+    the rest check and refused with it (maximum braking, no backup to track). Braking-only
+    backups (``cruise_times=()``)."""
     full = np.array([3.0, 0.0])
     band = (50.0 - 1.0 - 2.5 - 0.3, 50.0 + 1.0 + 2.5 + 0.3)  # lane band + half ego + margin
     hits = 0
     for ego_x in np.arange(10.0, 40.0, 2.0):
         per = _crossing_perception(float(ego_x), -70.0)
-        blind = _filter(rest_horizon=0.0).project(per, full)
+        blind = _filter(rest_horizon=0.0, cruise_times=()).project(per, full)
         assert blind.status == "ok" and blind.backup is not None
         rest_x = blind.backup.states[-1, 0]
-        res = _filter().project(per, full)
+        res = _filter(cruise_times=()).project(per, full)
         if band[0] < rest_x < band[1]:  # the blind backup comes to rest in the crossing lane
             hits += 1
             assert res.status == "infeasible" and res.reason.startswith("no verified backup")
@@ -279,3 +286,122 @@ def test_reference_resampling_matches_the_numpy_formula() -> None:
         np.testing.assert_allclose(
             _resample_reference(t, x, theta0, dt, N, rate), expect, atol=1e-9
         )
+
+
+def _crossing_car_footprint(cross_y: float, t: float) -> np.ndarray:
+    """The crossing car of :func:`_crossing_perception` at time ``t`` if it keeps 10 m/s."""
+    return rectangle_corners(np.array([50.0, cross_y + 10.0 * t]), np.pi / 2, 5.0, 2.0)
+
+
+def test_pass_then_brake_backup_clears_a_crossing_before_the_car_arrives() -> None:
+    """Where braking at once would stop in the crossing lane, the default filter commits a
+    keep-speed-then-brake backup instead (status ``ok``, the policy's throttle kept). The
+    committed backup is checked against the crossing car's own motion (10 m/s along its lane,
+    sampled every 10 ms): the footprints never meet. With the car 25 m from the crossing no
+    backup clears it and the filter brakes at the limit."""
+    full = np.array([3.0, 0.0])
+    passed = 0
+    for ego_x in np.arange(20.0, 40.0, 2.0):
+        per = _crossing_perception(float(ego_x), -70.0)
+        braking_only = _filter(cruise_times=()).project(per, full)
+        if braking_only.status == "ok":
+            continue
+        filt = _filter()
+        res = filt.project(per, full)
+        assert res.status == "ok" and res.u[0] > 0.0
+        assert filt._backup_brake_time > per.time + filt.dt  # a keep-speed phase
+        backup = res.backup
+        assert backup is not None
+        for t in np.arange(backup.t0, backup.t_end, 0.01):
+            ego = backup.sample(t)
+            rect = rectangle_corners(ego[:2], ego[3], 5.0, 2.0)
+            assert not polygons_overlap(rect, _crossing_car_footprint(-70.0, t))
+        passed += 1
+    assert passed >= 1
+    near = _filter().project(_crossing_perception(30.0, -25.0), full)
+    assert near.status == "infeasible" and near.reason.startswith("no verified backup")
+
+
+def test_cruise_times_are_validated() -> None:
+    with pytest.raises(ValueError, match="cruise_times"):
+        ShieldConfig(cruise_times=(0.0,))
+    with pytest.raises(ValueError, match="cruise_times"):
+        ShieldConfig(cruise_times=(5.0,))
+    assert ShieldConfig(cruise_times=[1, 2]).cruise_times == (1.0, 2.0)  # type: ignore[arg-type]
+
+
+def test_backup_tail_beyond_the_horizon_is_checked_soundly() -> None:
+    """A backup braking gently from 25 m/s still moves after the 4 s horizon. Against a car on
+    a crossing lane at x = 90 m (the tail's stretch), the tail verdict is compared with the
+    envelope sampled every 10 ms along the tail (degenerate intervals [t, t]): a clear verdict
+    is never contradicted, and some start positions of the car are caught by the tail only."""
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    lane = ReferenceLine([Segment(300.0)], start=(90.0, -150.0, np.pi / 2))
+    margin, brake = 0.3, -3.0
+    caught = sound = 0
+    for y0 in np.arange(-90.0, -20.0, 5.0):
+        car = PerceivedObstacle(np.array([90.0, y0, 10.0, np.pi / 2]), 5.0, 2.0, lane)
+        per = Perception(np.array([0.0, 0.0, 25.0, 0.0]), (car,), road, 0.0, reference_speed=25.0)
+        filt = _filter()
+        filt._a_brake = brake
+        cfg = filt.planner_config
+        filt._backup_occupancy(per, predict(per.obstacles, cfg.horizon, cfg.dt))
+        plan = emergency_stop_plan(filt._frenet(per, per.ego), road, filt._braking_config(brake))
+        assert plan.s_dot[-1] > 5.0  # still moving at the horizon's end
+        verdict = filt._tail_is_clear(per, plan, margin)
+        t_a = filt.dt + float(plan.t[-1])
+        v_end, s_end = float(plan.s_dot[-1]), float(plan.s[-1])
+        hit = False
+        for tau in np.arange(0.0, v_end / -brake + 1e-9, 0.01):
+            s = s_end + v_end * tau + 0.5 * brake * tau * tau
+            size = (5.0 + 2 * margin, 2.0 + 2 * margin)
+            rect = rectangle_corners(np.array([s, plan.d[-1]]), 0.0, *size)
+            at = [t_a + tau]
+            polys = envelope_polygons(filt._backup_obstacles, at, at, filt._envelope)
+            hit |= any(polygons_overlap(rect, q) for q in polys[0])
+        assert not (verdict and hit)
+        caught += int(hit)
+        sound += int(not hit and verdict)
+    assert caught >= 1 and sound >= 1
+
+
+def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
+    """A one-signed lateral W (a perception heading bias) gives a tube off-centre in heading by
+    more than the nominal heading bound h. From a plan and reference that start at the
+    perceived heading the tube QP is infeasible; from the nominal heading estimate
+    ``theta_hat - c_theta`` it is solved."""
+    filt = _filter()
+    mpc, planner, _ = filt._lazy()
+    W = DisturbanceBound(
+        np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
+    )
+    x = np.array([15.0, 0.0, 10.7, 0.0])
+    c_theta = float(mpc.tube(10.7, 0.0, W).Z_local.center[3])
+    assert abs(c_theta) > float(filt.mpc_config.nominal_heading_error)
+    x_nom = filt._nominal_heading_state(x, mpc, W)
+    assert x_nom[3] == pytest.approx(-c_theta) and np.array_equal(x_nom[:3], x[:3])
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    per = Perception(x, (), road, 0.0, reference_speed=10.7)
+    region = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
+    status = {}
+    for name, start in (("perceived", x), ("nominal", x_nom)):
+        plan = planner.plan(filt._frenet(per, start), None, road, reference_speed=10.7)
+        x_ref = filt._reference(plan.t, plan.states(), start)
+        status[name] = filt._solve(mpc, x, x_ref, region, W, None).status
+    assert status == {"perceived": "infeasible", "nominal": "ok"}
+
+
+def test_iris_region_keeps_the_cars_own_footprint() -> None:
+    """Standing 6 m behind a parked car with a perception heading error, the region of every
+    step holds the footprint points the first MPC constraint needs (and so the MPC is not
+    infeasible because the region cuts the car)."""
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    parked = PerceivedObstacle(np.array([20.0, -0.6, -0.2, -0.05]), 5.0, 2.0, road.reference)
+    per = Perception(np.array([9.0, -0.5, 0.0, 0.1]), (parked,), road, 0.0, reference_speed=15.0)
+    filt = _filter()
+    res = filt.project(per, np.array([0.0, 0.0]))
+    mpc, _, _ = filt._lazy()
+    assert res.x_ref is not None and res.W is not None
+    pts = filt._footprint_points(per, mpc, res.x_ref, res.W)
+    assert np.all(res.iris_A @ pts.T <= res.iris_b[:, None] + 1e-9)
+    assert res.mpc is not None and res.mpc.status == "ok"

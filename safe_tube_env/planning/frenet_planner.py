@@ -1147,6 +1147,7 @@ def _stop_profiles(
     s_ddot0: float,
     d_lane: float,
     lateral: bool,
+    cruise_time: float = 0.0,
 ) -> FloatArray:
     """Time grid and Frenet profiles of :func:`emergency_stop_plan`.
 
@@ -1166,6 +1167,8 @@ def _stop_profiles(
         Lane centre the lateral quintic ends at, m.
     lateral : bool
         Move to ``d_lane`` (else hold ``d0``).
+    cruise_time : float
+        Duration of the keep-speed phase before the braking, s (0: brake at once).
 
     Returns
     -------
@@ -1173,6 +1176,7 @@ def _stop_profiles(
         Rows as in :data:`_PLAN_ROWS`; ``t`` and the Frenet rows (7..12) are filled.
     """
     out = np.zeros((13, n_t))
+    tc0 = max(cruise_time, 0.0)
     t_stop = v0 / -brake
     s_end = 0.5 * v0 * t_stop
     c = np.zeros(6)
@@ -1193,10 +1197,11 @@ def _stop_profiles(
         c[5] = (6.0 * r0 - 3.0 * r1 * tt + 0.5 * r2 * T2) / (T3 * T2)
     for k in range(n_t):
         t = dt * k
-        tc = min(t, t_stop)
-        sigma = v0 * tc + 0.5 * brake * (tc * tc)
-        sd = max(v0 + brake * t, 0.0)
-        sdd = brake if t < t_stop else 0.0
+        tb = max(t - tc0, 0.0)  # time spent braking
+        tc = min(tb, t_stop)
+        sigma = v0 * (min(t, tc0) + tc) + 0.5 * brake * (tc * tc)
+        sd = max(v0 + brake * tb, 0.0)
+        sdd = brake if (t >= tc0 and tb < t_stop and v0 > 0.0) else 0.0
         out[0, k] = t
         out[7, k] = s0 + sigma
         out[8, k] = sd
@@ -1549,6 +1554,7 @@ def emergency_stop_plan(
     occupancy: Occupancy | None = None,
     ego_length: float = 5.0,
     ego_width: float = 2.0,
+    cruise_time: float = 0.0,
 ) -> Plan:
     """Maximum braking along the current lane: the safety shield's backup trajectory.
 
@@ -1558,6 +1564,10 @@ def emergency_stop_plan(
     zero slope, completed at the stopping distance, so the lateral motion ends exactly when the
     car stops and the curvature stays bounded. When the stopping distance is shorter than
     10 m, or the car is almost standing (``s_dot < 1 m/s``), the current offset is held instead.
+
+    With ``cruise_time > 0`` the car first keeps its speed for ``cruise_time`` s and then brakes
+    (the shield's *pass, then brake* backup: clearing a crossing lane instead of stopping in
+    front of it); the current offset is held throughout.
 
     Parameters
     ----------
@@ -1574,12 +1584,21 @@ def emergency_stop_plan(
         (the lateral motion adds a little to the tangential deceleration).
     ego_length, ego_width : float, optional
         Ego footprint, m.
+    cruise_time : float, optional
+        Keep-speed phase before the braking, s (``>= 0``).
 
     Returns
     -------
     Plan
         ``emergency=True``, ``cost=inf``, ``candidates=None``.
+
+    Raises
+    ------
+    ValueError
+        If ``cruise_time`` is negative or not finite.
     """
+    if not np.isfinite(cruise_time) or cruise_time < 0.0:
+        raise ValueError(f"cruise_time must be a finite duration >= 0 s, got {cruise_time!r}")
     cfg = PlannerConfig() if config is None else config
     ego = ego_frenet_state
     v0 = max(float(ego.s_dot), 0.0)
@@ -1602,7 +1621,8 @@ def emergency_stop_plan(
         float(ego.d_ddot),
         float(ego.s_ddot),
         d_lane,
-        v0 >= 1.0 and s_end >= 10.0,
+        v0 >= 1.0 and s_end >= 10.0 and cruise_time == 0.0,
+        float(cruise_time),
     )
     rx, ry, rth, rk = (
         np.ascontiguousarray(z, dtype=np.float64) for z in road.reference.evaluate(rows[7])

@@ -14,13 +14,22 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    ``ubar_0 + K (x - xbar_0)`` to the policy's command (plus a small tracking term), or pure plan
    tracking when there is no policy (the full-stack agents);
 6. **safety beyond the horizon** (model-predictive shielding, DESIGN §5): the candidate is
-   accepted only if a braking-in-lane backup started from the nominal next state ``xbar_1`` stays
+   accepted only if a backup in lane started from the nominal next state ``xbar_1`` stays
    clear of the other cars over the planning horizon, with the tube and perception margins (the
    sound reachable sets for the short term, then the long-term envelope of
-   :mod:`safe_tube_env.backup_envelope`: perception error, braking leaders), and comes to rest
-   where no car's envelope reaches it before ``rest_horizon``. Otherwise the filter tracks the
-   last verified backup (which starts where the last accepted step was headed), re-verified
-   against the new prediction; without one it brakes at the actuator limit, holding its lane.
+   :mod:`safe_tube_env.backup_envelope`: perception error, braking leaders), stays clear of the
+   envelope while it still brakes beyond the horizon, and comes to rest where no car's envelope
+   reaches it before ``rest_horizon``. The backups tried are: brake at once, then keep the speed
+   for each of ``cruise_times`` and brake (clearing a crossing lane before the crossing car
+   arrives instead of stopping in front of it). Otherwise the filter tracks the last verified
+   backup (which starts where the last accepted step was headed), re-verified as the same
+   maneuver against the new prediction; without one it brakes at the actuator limit, holding
+   its lane.
+
+The plan and the MPC reference start at the heading the tube's nominal moves along (the
+perceived heading minus the heading centre of ``Z``, see
+:meth:`SafetyFilter._nominal_heading_state`), and IRIS keeps the car's own footprint points of
+the first MPC constraint in its region.
 
 The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
 commands, never the true state.
@@ -52,6 +61,7 @@ from safe_tube_env.control.mpc import (
     MPCSolution,
     NominalMPC,
     TubeMPC,
+    _tube_bounds,
     inputs_from_states,
 )
 from safe_tube_env.dynamics import KinematicBicycle
@@ -129,6 +139,11 @@ class ShieldConfig:
     rest_horizon : float
         A backup's rest pose must stay clear of the other cars' envelopes until this many
         seconds after the perception time (at least until the backup stops), s.
+    cruise_times : tuple of float
+        Keep-speed phases of the *pass, then brake* backups, s, tried in order when braking at
+        once is not verified (e.g. in front of a crossing lane the car can clear before the
+        crossing car arrives); each at most the planner's horizon. ``()`` gives braking-only
+        backups.
     correction_penalty : float
         Weight of the shield's correction ``|u_applied - u_policy|²`` (normalized) subtracted
         from the reward by the wrapper (0: off).
@@ -148,6 +163,7 @@ class ShieldConfig:
     backup_check: bool = True
     obstacle_brake: float = 6.0
     rest_horizon: float = 10.0
+    cruise_times: tuple[float, ...] = (1.0, 2.0, 3.0)
     correction_penalty: float = 0.0
 
     def __post_init__(self) -> None:
@@ -181,6 +197,14 @@ class ShieldConfig:
             raise ValueError(
                 f"rest_horizon must be a finite time >= 0 s, got {self.rest_horizon!r}"
             )
+        horizon = max(self.planner.terminal_times)
+        cruise = tuple(float(c) for c in self.cruise_times)
+        if not all(np.isfinite(c) and 0.0 < c <= horizon + 1e-9 for c in cruise):
+            raise ValueError(
+                f"cruise_times must be durations in (0, {horizon}] s (the planner's horizon), "
+                f"got {self.cruise_times!r}"
+            )
+        object.__setattr__(self, "cruise_times", cruise)
         if not np.isfinite(self.correction_penalty) or self.correction_penalty < 0:
             raise ValueError(f"correction_penalty must be >= 0, got {self.correction_penalty!r}")
 
@@ -394,6 +418,7 @@ class SafetyFilter:
         self._plan: Plan | None = None
         self._plan_time = -np.inf
         self._backup: Trajectory | None = None
+        self._backup_brake_time = -np.inf  # absolute time the committed backup starts braking
         self._step = 0
         self._a_brake = 0.9 * float(self.u_low[0])
         self._last_x_ref: FloatArray | None = None
@@ -455,9 +480,10 @@ class SafetyFilter:
     def _reference(self, traj_t: FloatArray, traj_x: FloatArray, x: FloatArray) -> FloatArray:
         """Resample a trajectory (relative times ``traj_t``) at the MPC grid 0, dt, ..., N dt.
 
-        The reference heading is made kinematically reachable: it starts at the perceived
-        heading and turns toward the trajectory's heading by at most the yaw step the bicycle can
-        make, ``v_k dt tan(0.8 delta_max) / L``. At speed this changes nothing; near standstill a
+        The reference heading is made kinematically reachable: it starts at the heading
+        ``x[3]`` (the nominal heading estimate, :meth:`_nominal_heading_state`) and turns toward
+        the trajectory's heading by at most the yaw step the bicycle can make,
+        ``v_k dt tan(0.8 delta_max) / L``. At speed this changes nothing; near standstill a
         Frenet plan's heading (``atan(d_dot / s_dot)``) is not a motion the car can follow.
         """
         N = self.mpc_config.horizon
@@ -469,6 +495,28 @@ class SafetyFilter:
             N,
             np.tan(0.8 * float(self.u_high[1])) / self.model.wheelbase,
         )
+
+    def _nominal_heading_state(
+        self, x: FloatArray, mpc: TubeMPC | NominalMPC, W: DisturbanceBound
+    ) -> FloatArray:
+        """The perceived state with its heading moved to where the tube's nominal heads, (4,).
+
+        The robust MPC needs ``x - xbar_0 in Z``. A perception heading bias makes the residual
+        one-signed sideways, the learned ``W`` biased, and ``Z`` off-centre in heading by
+        ``c_theta``: in steady state the car moves along ``theta_hat - c_theta``, not along its
+        perceived heading ``theta_hat``. The plan and the reference start from that heading, so
+        that ``|theta_bar_0 - theta_ref_0| <= h`` can hold (with ``|c_theta| > h`` it could not
+        if the reference started at ``theta_hat``). The nominal filter uses ``x`` itself.
+        """
+        if not self.config.robust:
+            return x
+        try:
+            ts = mpc.tube(max(float(x[2]), 0.0), float(x[3]), W)
+        except ValueError:  # no tube for this W: the MPC falls back anyway
+            return x
+        out = x.copy()
+        out[3] -= float(ts.Z_local.center[3])
+        return out
 
     def _margin(self, sol: MPCSolution | None) -> float:
         """Radius added to the ego footprint in the backup check: tube position extent + N."""
@@ -540,14 +588,17 @@ class SafetyFilter:
     ) -> NDArray[np.bool_]:
         """Which cars' envelopes can reach the ego's backup within ``horizon`` s, (n,) bool.
 
-        A braking backup stays within ``v dt + v² / (2 |a_brake|)`` (plus the footprint and a
-        3 m allowance for the margins) of the ego; a car's envelope within its largest travel
+        A backup stays within ``v dt + v T_c + v² / (2 |a_brake|)`` (``T_c`` the longest
+        keep-speed phase; plus the footprint and a 3 m allowance for the margins) of the ego; a
+        car's envelope within its largest travel
         ``(v + e_v) horizon`` (with 20 % for the path's sideways spread) plus its footprint and
         the position error. Cars farther apart (``dist``, m) than the sum cannot meet it.
         """
         v = max(float(perception.ego[2]), 0.0) + 1.0
+        cruise = max(self.config.cruise_times, default=0.0)
         r_ego = (
             2.0 * v * self.dt
+            + v * cruise
             + v * v / (-2.0 * float(self._a_brake))
             + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
             + 3.0
@@ -606,12 +657,14 @@ class SafetyFilter:
         x_start: FloatArray,
         occ_backup: Occupancy,
         margin: float,
+        cruise_time: float = 0.0,
     ) -> tuple[bool, Plan]:
-        """Braking-in-lane backup from ``x_start``, checked against the shifted occupancy.
+        """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
 
         The backup brakes at :meth:`_update_brake`'s deceleration, which the (tube) MPC can
-        track; it is verified when it is collision-free over the planning horizon and its rest
-        pose stays clear (:meth:`_rest_is_clear`).
+        track; it is verified when it is collision-free over the planning horizon (the shifted
+        occupancy), the rest of its braking beyond the horizon is clear
+        (:meth:`_tail_is_clear`) and its rest pose stays clear (:meth:`_rest_is_clear`).
         """
         cfg_p = self._braking_config(self._a_brake)
         v = max(float(x_start[2]), 0.0)
@@ -624,9 +677,56 @@ class SafetyFilter:
             occupancy=occ_backup,
             ego_length=length,
             ego_width=width,
+            cruise_time=cruise_time,
         )
-        ok = bool(plan.feasible) and self._rest_is_clear(perception, plan, margin)
+        ok = (
+            bool(plan.feasible)
+            and self._tail_is_clear(perception, plan, margin)
+            and self._rest_is_clear(perception, plan, margin)
+        )
         return ok, plan
+
+    def _tail_is_clear(self, perception: Perception, plan: Plan, margin: float) -> bool:
+        """Whether a backup that still moves at the horizon's end stays clear until it stops.
+
+        Beyond the planning horizon the backup brakes at ``a_brake`` along its final offset
+        ``d``. The remaining path is cut into pieces of at most 4 m; piece ``i`` (travel
+        ``[s_i, s_i+1]`` over ``[t_i, t_i+1]``) must not meet any kept car's envelope over that
+        interval. Its rectangle lies along the chord, lengthened by the footprint and margins and
+        widened by the arc's sagitta and the footprint's turn over the piece (half the heading
+        change at either end), so it holds every footprint on that piece of the path.
+        """
+        kept = self._backup_obstacles
+        v_end = max(float(plan.s_dot[-1]), 0.0)
+        if kept.n == 0 or v_end <= 0.0:
+            return True
+        brake = -float(self._a_brake)
+        t_a = self.dt + float(plan.t[-1])
+        dist = v_end * v_end / (2.0 * brake)
+        n = max(1, int(np.ceil(dist / 4.0)))
+        tau = np.linspace(0.0, v_end / brake, n + 1)
+        s = float(plan.s[-1]) + v_end * tau - 0.5 * brake * tau * tau
+        d = float(plan.d[-1])
+        ref = perception.road.reference
+        px, py, _ = ref.frenet_to_cartesian(s, np.full_like(s, d))
+        _, _, th, _ = ref.evaluate(s)
+        px, py, th = np.asarray(px), np.asarray(py), np.unwrap(np.asarray(th))
+        half_l = 0.5 * perception.ego_length + margin
+        half_w = 0.5 * perception.ego_width + margin
+        for i in range(n):
+            cx, cy = px[i + 1] - px[i], py[i + 1] - py[i]
+            chord = float(np.hypot(cx, cy))
+            turn = 0.5 * abs(float(th[i + 1] - th[i]))
+            sin_t = np.sin(min(turn, 0.5 * np.pi))
+            ds = float(s[i + 1] - s[i])
+            length = chord + 2.0 * (half_l + half_w * sin_t)
+            width = 2.0 * (half_w + half_l * sin_t + 0.25 * ds * turn)
+            heading = float(np.arctan2(cy, cx)) if chord > 1e-9 else float(th[i])
+            centre = np.array([0.5 * (px[i] + px[i + 1]), 0.5 * (py[i] + py[i + 1])])
+            rect = rectangle_corners(centre, heading, length, width)
+            if envelope_overlaps(rect, kept, t_a + tau[i], t_a + tau[i + 1], self._envelope):
+                return False
+        return True
 
     def _offroad(self, road: Any, s0: float, s1: float) -> list[FloatArray]:
         """Off-road quadrilaterals meeting ``[s0, s1]`` (8 m pieces, cached per road)."""
@@ -643,6 +743,42 @@ class SafetyFilter:
         _, starts, quads, step = cached
         keep = np.flatnonzero((starts <= s1) & (starts + step >= s0))
         return [quads[i] for i in keep]
+
+    def _footprint_points(
+        self,
+        perception: Perception,
+        mpc: TubeMPC | NominalMPC,
+        x_ref: FloatArray,
+        W: DisturbanceBound,
+    ) -> FloatArray:
+        """Points the MPC's step-0 footprint constraint needs inside the region, (8, 2), m.
+
+        The robust MPC constrains the footprint, grown by the perception error N, of every state
+        in ``xbar_0 + Z`` at headings in ``[theta_ref_0 - spread_lo, theta_ref_0 + spread_hi]``
+        (:func:`~safe_tube_env.control.mpc.tighten_constraints`); the perceived state ``x`` is
+        one of those states. So the footprint corners at ``x`` at both extreme headings, each
+        moved by the vertex of the N box that points outward, must lie in ``X_c``, or the QP is
+        infeasible from its first step (a necessary condition, not a sufficient one). IRIS keeps
+        them in the region as required points: otherwise a separating line may cut through the
+        car, e.g. at a standstill close behind a parked car.
+        """
+        cfg = self.mpc_config
+        try:
+            ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), W if self.config.robust else None)
+        except ValueError:  # no RPI tube for this W: the MPC falls back anyway
+            ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), None)
+        _, _, spread_lo, spread_hi = _tube_bounds(ts.Z_local.center, ts.Z_local.generators, cfg)
+        th0 = float(x_ref[0, 3])
+        heads = np.array([th0 - spread_lo, th0 + spread_hi])
+        corners = rectangle_corners(
+            np.broadcast_to(perception.ego[:2], (2, 2)),
+            heads,
+            perception.ego_length,
+            perception.ego_width,
+        ).reshape(-1, 2)
+        out = corners - np.asarray(perception.ego[:2])
+        pe = np.asarray(cfg.perception_error, dtype=float)
+        return np.asarray(perception.ego[:2]) + out + np.sign(out) * pe
 
     def _iris_region(
         self, perception: Perception, occ: Occupancy, required: FloatArray
@@ -713,8 +849,10 @@ class SafetyFilter:
         occ = predict(perception.obstacles, cfg_p.horizon, cfg_p.dt, self.prediction_config)
         timings["prediction"] = time.perf_counter() - t0
 
-        # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted)
+        # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted),
+        # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
+        x_nom = self._nominal_heading_state(x, mpc, W)
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
             # the plan starts from the commanded acceleration; a standing car pressing the
@@ -724,7 +862,7 @@ class SafetyFilter:
             if x[2] < 1.0:
                 a_now = max(a_now, 0.0)
             self._plan = planner.plan(
-                self._frenet(perception, x, a_now),
+                self._frenet(perception, x_nom, a_now),
                 occ,
                 perception.road,
                 ego_length=perception.ego_length + 2.0 * margin_plan,
@@ -738,12 +876,15 @@ class SafetyFilter:
         plan_x = plan.states()
 
         # reference for the MPC: the plan, or the committed backup when tracking it
-        x_ref = self._reference(plan_t, plan_x, x)
+        x_ref = self._reference(plan_t, plan_x, x_nom)
 
-        # 4. IRIS around the perceived ego, required points from the reference
+        # 4. IRIS around the perceived ego; required points: the reference points, then the
+        # corners the MPC's first footprint constraint needs
         t0 = time.perf_counter()
         k_req = min(self.config.n_required_points, self.mpc_config.horizon)
-        required = x_ref[1 : 1 + k_req, :2]
+        required = np.concatenate(
+            (x_ref[1 : 1 + k_req, :2], self._footprint_points(perception, mpc, x_ref, W))
+        )
         try:
             X_c, iris_status = self._iris_region(perception, occ, required)
         except ValueError as err:  # seed in an obstacle: no certificate can be built
@@ -769,13 +910,22 @@ class SafetyFilter:
             margin = self._margin(sol)
             ok = False
             if sol.status == "ok":
-                ok, bplan = self._verify_backup(perception, sol.xbar[1], occ_b, margin)
-                if ok:
-                    self._backup = Trajectory(perception.time + self.dt, cfg_p.dt, bplan.states())
+                # brake at once, else pass first and then brake (shortest keep-speed phase first)
+                for cruise in (0.0, *self.config.cruise_times):
+                    ok, bplan = self._verify_backup(
+                        perception, sol.xbar[1], occ_b, margin, cruise_time=cruise
+                    )
+                    if ok:
+                        t_b = perception.time + self.dt
+                        self._backup = Trajectory(t_b, cfg_p.dt, bplan.states())
+                        self._backup_brake_time = t_b + cruise
+                        break
             if not ok:
                 chosen, status, reason = self._track_backup(
                     perception, mpc, x, X_c, W, occ_b, margin, sol
                 )
+                if sol.status != "ok" and status == "fallback":
+                    reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
         timings["backup"] = time.perf_counter() - t0
 
         u = np.clip(chosen.u, self.u_low, self.u_high)
@@ -855,9 +1005,15 @@ class SafetyFilter:
         if backup is not None and backup.t_end > now:
             t_rel = np.arange(0.0, backup.t_end - now + 1e-9, self.config.planner.dt)
             states = backup.sample(now + t_rel)
-            # re-verify the remainder against the new prediction
+            # re-verify the remainder (the same maneuver: the rest of its keep-speed phase, then
+            # the braking) against the new prediction
+            j = min(1, len(states) - 1)
             verified, _ = self._verify_backup(
-                perception, states[min(1, len(states) - 1)], occ_b, margin
+                perception,
+                states[j],
+                occ_b,
+                margin,
+                cruise_time=max(self._backup_brake_time - (now + t_rel[j]), 0.0),
             )
         if not verified:
             # the car brakes at the actuator limit; the same braking from the current perceived
@@ -876,10 +1032,11 @@ class SafetyFilter:
                     now + self.dt + self.config.planner.dt * np.arange(len(states))
                 ),
             )
+            self._backup_brake_time = now
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
             return sol, "infeasible", "no verified backup: maximum braking in lane"
         assert backup is not None
-        x_ref = self._reference(t_rel, states, x)
+        x_ref = self._reference(t_rel, states, self._nominal_heading_state(x, mpc, W))
         sol = self._solve(mpc, x, x_ref, X_c, W, None)
         if sol.status != "ok":
             # the MPC's own fallback would replay the refused candidate's plan: brake instead
