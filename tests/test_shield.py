@@ -366,20 +366,27 @@ def test_backup_tail_beyond_the_horizon_is_checked_soundly() -> None:
 
 
 def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
-    """A one-signed lateral W (a perception heading bias) gives a tube off-centre in heading by
-    more than the nominal heading bound h. From a plan and reference that start at the
-    perceived heading the tube QP is infeasible; from the nominal heading estimate
-    ``theta_hat - c_theta`` it is solved."""
+    """A one-signed lateral W (a perception heading bias) gives a tube whose heading range lies
+    beyond the nominal heading bound h. From a plan and reference that start at the perceived
+    heading the tube QP is infeasible; from the heading moved by the smallest admissible shift
+    it is solved."""
     filt = _filter()
     mpc, planner, _ = filt._lazy()
     W = DisturbanceBound(
         np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
     )
     x = np.array([15.0, 0.0, 10.7, 0.0])
-    c_theta = float(mpc.tube(10.7, 0.0, W).Z_local.center[3])
-    assert abs(c_theta) > float(filt.mpc_config.nominal_heading_error)
+    Z = mpc.tube(10.7, 0.0, W).Z_local
+    c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
+    h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
+    assert abs(c) > g + h  # the heading range of Z is out of reach of |theta error| <= h
     x_nom = filt._nominal_heading_state(x, mpc, W)
-    assert x_nom[3] == pytest.approx(-c_theta) and np.array_equal(x_nom[:3], x[:3])
+    shift = float(x_nom[3] - x[3])
+    assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
+    assert abs(shift) < abs(c)  # the smallest shift, not the whole centre
+    # an unbiased W leaves the state alone
+    W0 = DisturbanceBound(-np.abs(W.hi), np.abs(W.hi))
+    assert np.array_equal(filt._nominal_heading_state(x, mpc, W0), x)
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
     per = Perception(x, (), road, 0.0, reference_speed=10.7)
     region = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)

@@ -26,9 +26,9 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    maneuver against the new prediction; without one it brakes at the actuator limit, holding
    its lane.
 
-The plan and the MPC reference start at the heading the tube's nominal moves along (the
-perceived heading minus the heading centre of ``Z``, see
-:meth:`SafetyFilter._nominal_heading_state`), and IRIS keeps the car's own footprint points of
+When a biased W puts the tube's heading range out of reach of the nominal heading bound, the
+plan and the MPC reference start at the perceived heading moved just enough
+(:meth:`SafetyFilter._nominal_heading_state`), and IRIS keeps the car's own footprint points of
 the first MPC constraint in its region.
 
 The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
@@ -499,23 +499,33 @@ class SafetyFilter:
     def _nominal_heading_state(
         self, x: FloatArray, mpc: TubeMPC | NominalMPC, W: DisturbanceBound
     ) -> FloatArray:
-        """The perceived state with its heading moved to where the tube's nominal heads, (4,).
+        """The perceived state with its heading moved just enough for the tube, (4,).
 
-        The robust MPC needs ``x - xbar_0 in Z``. A perception heading bias makes the residual
-        one-signed sideways, the learned ``W`` biased, and ``Z`` off-centre in heading by
-        ``c_theta``: in steady state the car moves along ``theta_hat - c_theta``, not along its
-        perceived heading ``theta_hat``. The plan and the reference start from that heading, so
-        that ``|theta_bar_0 - theta_ref_0| <= h`` can hold (with ``|c_theta| > h`` it could not
-        if the reference started at ``theta_hat``). The nominal filter uses ``x`` itself.
+        The robust MPC needs ``x - xbar_0 in Z`` and ``|theta_bar_0 - theta_ref_0| <= h``, so
+        ``theta_ref_0 - theta_hat`` must lie in ``[-(c + g) - h, -(c - g) + h]`` (``c ± g`` the
+        heading range of ``Z``). A perception heading bias makes the residual one-signed
+        sideways, the learned ``W`` biased and ``Z`` off-centre in heading; when ``|c| > g + h``
+        that interval misses 0 and a reference starting at the perceived heading makes the QP
+        infeasible from its first step. The plan and the reference then start at the heading
+        moved by the smallest shift in the interval (5 mrad inside it); otherwise (the usual
+        case) ``x`` is returned unchanged. The nominal filter uses ``x`` itself.
         """
-        if not self.config.robust:
+        if not self.config.robust or self.mpc_config.nominal_heading_error is None:
             return x
         try:
             ts = mpc.tube(max(float(x[2]), 0.0), float(x[3]), W)
         except ValueError:  # no tube for this W: the MPC falls back anyway
             return x
+        c = float(ts.Z_local.center[3])
+        G = ts.Z_local.generators
+        g = float(np.abs(G[3]).sum()) if G.shape[1] else 0.0
+        h = float(self.mpc_config.nominal_heading_error)
+        lo, hi = -(c + g) - h, -(c - g) + h
+        if lo <= 0.0 <= hi or hi < lo:
+            return x
+        eps = min(0.005, 0.5 * (hi - lo))
         out = x.copy()
-        out[3] -= float(ts.Z_local.center[3])
+        out[3] += lo + eps if lo > 0.0 else hi - eps
         return out
 
     def _margin(self, sol: MPCSolution | None) -> float:
