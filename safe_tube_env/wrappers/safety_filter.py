@@ -61,6 +61,7 @@ from safe_tube_env.control.mpc import (
     MPCSolution,
     NominalMPC,
     TubeMPC,
+    TubeSet,
     _tube_bounds,
     inputs_from_states,
 )
@@ -496,6 +497,18 @@ class SafetyFilter:
             np.tan(0.8 * float(self.u_high[1])) / self.model.wheelbase,
         )
 
+    def _tube(
+        self, mpc: TubeMPC | NominalMPC, v_ref: float, theta_ref: float, W: DisturbanceBound
+    ) -> TubeSet | None:
+        """The (cached) tube the MPC uses for this reference and W; ``None`` if there is none.
+
+        The nominal filter gets its zero tube (``W`` is not used).
+        """
+        try:
+            return mpc.tube(v_ref, theta_ref, W if self.config.robust else None)
+        except ValueError:
+            return None
+
     def _nominal_heading_state(
         self, x: FloatArray, mpc: TubeMPC | NominalMPC, W: DisturbanceBound
     ) -> FloatArray:
@@ -512,9 +525,8 @@ class SafetyFilter:
         """
         if not self.config.robust or self.mpc_config.nominal_heading_error is None:
             return x
-        try:
-            ts = mpc.tube(max(float(x[2]), 0.0), float(x[3]), W)
-        except ValueError:  # no tube for this W: the MPC falls back anyway
+        ts = self._tube(mpc, max(float(x[2]), 0.0), float(x[3]), W)
+        if ts is None:  # no tube for this W: the MPC falls back anyway
             return x
         c = float(ts.Z_local.center[3])
         G = ts.Z_local.generators
@@ -773,9 +785,8 @@ class SafetyFilter:
         car, e.g. at a standstill close behind a parked car.
         """
         cfg = self.mpc_config
-        try:
-            ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), W if self.config.robust else None)
-        except ValueError:  # no RPI tube for this W: the MPC falls back anyway
+        ts = self._tube(mpc, float(x_ref[0, 2]), float(x_ref[0, 3]), W)
+        if ts is None:  # no RPI tube for this W: the MPC falls back anyway
             ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), None)
         _, _, spread_lo, spread_hi = _tube_bounds(ts.Z_local.center, ts.Z_local.generators, cfg)
         th0 = float(x_ref[0, 3])
@@ -932,7 +943,7 @@ class SafetyFilter:
                         break
             if not ok:
                 chosen, status, reason = self._track_backup(
-                    perception, mpc, x, X_c, W, occ_b, margin, sol
+                    perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol
                 )
                 if sol.status != "ok" and status == "fallback":
                     reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
@@ -997,6 +1008,7 @@ class SafetyFilter:
         perception: Perception,
         mpc: TubeMPC | NominalMPC,
         x: FloatArray,
+        x_nom: FloatArray,
         X_c: HPolytope,
         W: DisturbanceBound,
         occ_b: Occupancy,
@@ -1046,7 +1058,7 @@ class SafetyFilter:
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
             return sol, "infeasible", "no verified backup: maximum braking in lane"
         assert backup is not None
-        x_ref = self._reference(t_rel, states, self._nominal_heading_state(x, mpc, W))
+        x_ref = self._reference(t_rel, states, x_nom)
         sol = self._solve(mpc, x, x_ref, X_c, W, None)
         if sol.status != "ok":
             # the MPC's own fallback would replay the refused candidate's plan: brake instead
