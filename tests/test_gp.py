@@ -89,6 +89,7 @@ def _fresh_factor(gp: DisturbanceGP, j: int) -> tuple[np.ndarray, np.ndarray]:
         ({"signal_var_bounds": (1.0, 0.1)}, "low < high"),
         ({"calibration": "quantile"}, "calibration"),
         ({"calibration_level": 1.0}, "calibration_level"),
+        ({"calibration_scores": "max"}, "calibration_scores"),
         ({"refit_every": 0}, "refit_every"),
         ({"fit_max_points": 1}, "fit_max_points"),
         ({"fit_evals_per_update": 0}, "fit_evals_per_update"),
@@ -481,6 +482,47 @@ def test_conformal_calibration_restores_coverage_under_heavy_tails() -> None:
     _stream(cal, np.random.default_rng(4), 2500, "laplace")
     assert plain.c_effective == 3.0 and plain.coverage.joint < 0.975  # Laplace tails
     assert cal.c_effective > 3.0 and cal.coverage.joint >= 0.98
+
+
+def _conformal_reference(scores: np.ndarray, level: float, c: float) -> np.ndarray:
+    """Split-conformal width per column: the ceil((m + 1) level)-th smallest score, or c."""
+    m = len(scores)
+    k = math.ceil((m + 1) * level)
+    if k > m:
+        return np.full(scores.shape[1], c)
+    return np.maximum(c, np.sort(scores, axis=0)[k - 1])
+
+
+@pytest.mark.parametrize("mode", ["joint", "per_output"])
+def test_conformal_widths_match_the_recorded_scores(mode: str) -> None:
+    """Outliers in the heading residual only (a few hard-steering steps). The width after the
+    stream equals the split-conformal quantile of the scores ``|r - mu| / sigma`` recorded
+    from ``predict`` before every update: per output, only the heading widens; joint, every
+    output gets the widest score's quantile."""
+    cfg = GPConfig(refit_every=10_000, calibration="conformal", calibration_scores=mode)  # type: ignore[arg-type]
+    gp = DisturbanceGP(cfg)
+    rng = np.random.default_rng(7)
+    x = np.array([0.0, 0.0, 8.0, 0.0])
+    scores = []
+    for step in range(400):
+        x[2] = np.clip(x[2] + 0.3 * rng.normal(), 0.0, 20.0)
+        x[3] += 0.05 * rng.normal()
+        r = _g(x) + rng.uniform(-NOISE_HALF, NOISE_HALF)
+        if step % 40 == 39:
+            r[3] += 20.0 * NOISE_HALF[3]  # heading outlier
+        if gp.n_points >= cfg.min_points:
+            mu, sigma = gp.predict(x)
+            z = np.abs(r - mu) / sigma
+            scores.append(z if mode == "per_output" else np.full(4, z.max()))
+        gp.update(x, r)
+    ref = _conformal_reference(np.array(scores), cfg.calibration_level, cfg.c)
+    np.testing.assert_allclose(gp.c_effective_per_output, ref, rtol=1e-9)
+    assert gp.c_effective == pytest.approx(float(ref.max()))
+    c = gp.c_effective_per_output
+    if mode == "per_output":
+        assert c[3] > 3.0 * max(c[:3].max(), 3.0)  # only the heading is widened
+    else:
+        assert np.all(c == c[3]) and c[3] > 9.0
 
 
 def _lane_keeper(x: np.ndarray, road: object, v_target: float) -> np.ndarray:

@@ -42,7 +42,10 @@ Bound semantics
 ``GPConfig.calibration == "conformal"``, in which case ``c_eff = max(c, q)`` with ``q`` the
 online split-conformal quantile of the joint normalized score
 ``max_j |r_j - mu_j| / sigma_j`` of recent out-of-sample residuals, at level
-``calibration_level``.  The calibrated bound is therefore never narrower than the ``c``-sigma box.
+``calibration_level``; with ``GPConfig.calibration_scores == "per_output"`` each output ``j`` has
+its own score ``|r_j - mu_j| / sigma_j`` and width ``c_eff,j`` (per-output coverage at the level,
+joint coverage at least ``1 - 4 (1 - level)``).  The calibrated bound is therefore never narrower
+than the ``c``-sigma box.
 Until the window holds ``min_points`` points the conservative prior box
 ``[-prior_halfwidth, prior_halfwidth]`` is returned.
 
@@ -199,6 +202,14 @@ class GPConfig:
         Target joint coverage of the conformal quantile, in (0, 1).
     calibration_window : int
         Number of recent scores kept for the conformal quantile.
+    calibration_scores : {"joint", "per_output"}
+        ``"joint"`` (default): one score per update, ``max_j |r_j - mu_j| / sigma_j``, and one
+        quantile that widens all four outputs (joint coverage at ``calibration_level``).
+        ``"per_output"``: a score and a quantile per output, ``c_eff,j = max(c, q_j)`` (coverage
+        at ``calibration_level`` per output; jointly at least ``1 - 4 (1 - level)`` by the
+        union bound). One output's outliers then widen only that output: e.g. the heading
+        residuals of a few hard-steering steps (input-dependent actuator mismatch, which
+        state inputs cannot explain) no longer multiply the speed and position widths too.
     """
 
     feature_indices: tuple[int, ...] = (2, 3)
@@ -223,6 +234,7 @@ class GPConfig:
     calibration: Literal["none", "conformal"] = "none"
     calibration_level: float = 0.99
     calibration_window: int = 500
+    calibration_scores: Literal["joint", "per_output"] = "joint"
 
     def __post_init__(self) -> None:
         idx = tuple(self.feature_indices)
@@ -275,6 +287,11 @@ class GPConfig:
         if self.calibration not in ("none", "conformal"):
             raise ValueError(
                 f"GPConfig.calibration must be 'none' or 'conformal', got {self.calibration!r}"
+            )
+        if self.calibration_scores not in ("joint", "per_output"):
+            raise ValueError(
+                "GPConfig.calibration_scores must be 'joint' or 'per_output', "
+                f"got {self.calibration_scores!r}"
             )
         if not 0.0 < float(self.calibration_level) < 1.0:
             raise ValueError(
@@ -924,9 +941,9 @@ class DisturbanceGP:
             np.asarray(cfg.signal_var_init),
             np.asarray(cfg.noise_var_init),
         )
-        self._scores = np.zeros(cfg.calibration_window)
+        self._scores = np.zeros((cfg.calibration_window, STATE_DIM))
         self._n_scores = 0
-        self._c_eff = float(cfg.c)
+        self._c_eff = np.full(STATE_DIM, float(cfg.c))
         self._cov_steps = 0
         self._cov_prior = 0
         self._cov_inside = np.zeros(STATE_DIM, dtype=np.int64)
@@ -968,8 +985,17 @@ class DisturbanceGP:
 
     @property
     def c_effective(self) -> float:
-        """Current bound width in sigmas (``c``, or ``max(c, q)`` with conformal calibration)."""
-        return self._c_eff
+        """Current bound width in sigmas (``c``, or ``max(c, q)`` with conformal calibration).
+
+        With ``calibration_scores="per_output"`` the widest output's (see
+        :attr:`c_effective_per_output`).
+        """
+        return float(np.max(self._c_eff))
+
+    @property
+    def c_effective_per_output(self) -> FloatArray:
+        """Current bound width in sigmas per output, shape (4,) (all equal unless per-output)."""
+        return self._c_eff.copy()
 
     @property
     def hyperparameters(self) -> GPHyperparameters:
@@ -1168,20 +1194,28 @@ class DisturbanceGP:
             err = np.abs(r - self._mu1)
             inside = err <= self._c_eff * sigma
             if cfg.calibration == "conformal":
-                self._scores[self._n_scores % cfg.calibration_window] = float(np.max(err / sigma))
+                score = err / sigma
+                row = self._scores[self._n_scores % cfg.calibration_window]
+                row[:] = score if cfg.calibration_scores == "per_output" else np.max(score)
                 self._n_scores += 1
                 self._c_eff = self._conformal_c()
         self._cov_inside += inside
         self._cov_joint += bool(np.all(inside))
 
-    def _conformal_c(self) -> float:
+    def _conformal_c(self) -> FloatArray:
+        """``max(c, q)`` per output, ``q`` the conformal quantile of the stored scores, (4,).
+
+        ``q`` is the ``ceil((m + 1) level)``-th smallest of the ``m`` stored scores (split
+        conformal); while ``m`` is too small for that rank the width stays ``c``. Joint scores
+        are stored in every column, so all outputs get the same width.
+        """
         cfg = self._config
         m = min(self._n_scores, cfg.calibration_window)
         k = math.ceil((m + 1) * cfg.calibration_level)
         if k > m:
-            return float(cfg.c)
-        q = float(np.partition(self._scores[:m], k - 1)[k - 1])
-        return max(float(cfg.c), q)
+            return np.full(STATE_DIM, float(cfg.c))
+        q = np.partition(self._scores[:m], k - 1, axis=0)[k - 1]
+        return np.maximum(float(cfg.c), q)
 
     # ---------------------------------------------------------------------------- predict ----
 
