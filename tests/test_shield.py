@@ -398,6 +398,39 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
     assert status == {"perceived": "infeasible", "nominal": "ok"}
 
 
+def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
+    """A slower car 8 m ahead in the next lane: the separating line of its horizon hull cuts
+    diagonally through the ego's lane. With only the reference and step-0 footprint points
+    required, braking in lane is an infeasible QP (a front corner of the reference's last pose
+    lies outside the region); with the step-N front corners required it is solved (a big
+    region gives the same QP solved, so the region was the only obstacle)."""
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    car = PerceivedObstacle(np.array([35.7, 3.9, 9.4, 0.0]), 5.0, 2.0, road.reference)
+    x = np.array([27.7, 0.4, 15.4, 0.0])
+    per = Perception(x, (car,), road, 0.0, reference_speed=16.6)
+    W = DisturbanceBound(  # a learned, biased W of such a run
+        np.array([-0.0154, 0.0656, -0.0273, -0.0042]), np.array([-0.0032, 0.0813, 0.0053, 0.0042])
+    )
+    filt = _filter()
+    mpc, _, _ = filt._lazy()
+    cfg_p = filt.planner_config
+    occ = predict(per.obstacles, cfg_p.horizon, cfg_p.dt, filt.prediction_config)
+    x_nom = filt._nominal_heading_state(x, mpc, W)
+    brake = emergency_stop_plan(filt._frenet(per, x_nom), road, filt._braking_config(-4.0))
+    x_ref = filt._reference(brake.t, brake.states(), x_nom)
+    pts = filt._footprint_points(per, mpc, x_ref, W)
+    assert pts.shape == (12, 2)
+    status = {}
+    for name, req in (("step 0 only", pts[:8]), ("step 0 and N", pts)):
+        X_c, iris_status = filt._iris_region(per, occ, np.concatenate((x_ref[1:4, :2], req)))
+        assert iris_status == "ok"
+        inside = bool(np.all(X_c.A @ pts.T <= X_c.b[:, None] + 1e-9))
+        status[name] = (inside, filt._solve(mpc, x, x_ref, X_c, W, None).status)
+    assert status == {"step 0 only": (False, "infeasible"), "step 0 and N": (True, "ok")}
+    big = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
+    assert filt._solve(mpc, x, x_ref, big, W, None).status == "ok"
+
+
 def test_iris_region_keeps_the_cars_own_footprint() -> None:
     """Standing 6 m behind a parked car with a perception heading error, the region of every
     step holds the footprint points the first MPC constraint needs (and so the MPC is not

@@ -90,6 +90,10 @@ _GP_DEFAULTS: dict[str, Any] = {
     # c-sigma box alone under-covers; the online conformal quantile restores the coverage
     "calibration": "conformal",
     "calibration_level": 0.99,
+    # one quantile per output: the heading outliers of a few hard-steering steps (actuator
+    # mismatch grows with the input, which the state inputs cannot explain) would otherwise
+    # widen the speed and position bounds as well, until U ⊖ K Z is empty
+    "calibration_scores": "per_output",
 }
 
 
@@ -773,33 +777,80 @@ class SafetyFilter:
         x_ref: FloatArray,
         W: DisturbanceBound,
     ) -> FloatArray:
-        """Points the MPC's step-0 footprint constraint needs inside the region, (8, 2), m.
+        """Points the MPC's footprint constraints need inside the region, (12, 2), m.
 
         The robust MPC constrains the footprint, grown by the perception error N, of every state
-        in ``xbar_0 + Z`` at headings in ``[theta_ref_0 - spread_lo, theta_ref_0 + spread_hi]``
-        (:func:`~safe_tube_env.control.mpc.tighten_constraints`); the perceived state ``x`` is
-        one of those states. So the footprint corners at ``x`` at both extreme headings, each
-        moved by the vertex of the N box that points outward, must lie in ``X_c``, or the QP is
-        infeasible from its first step (a necessary condition, not a sufficient one). IRIS keeps
-        them in the region as required points: otherwise a separating line may cut through the
-        car, e.g. at a standstill close behind a parked car.
+        in ``xbar_k + Z`` at headings in ``[theta_ref_k - spread_lo, theta_ref_k + spread_hi]``
+        (:func:`~safe_tube_env.control.mpc.tighten_constraints`).
+
+        * Step 0 (8 points): the perceived state ``x`` is one of the states of ``xbar_0 + Z``, so
+          the footprint corners at ``x`` at both extreme headings, each moved by the vertex of
+          the N box that points outward, must lie in ``X_c``, or the QP is infeasible from its
+          first step (a necessary condition). Otherwise a separating line may cut through the
+          car, e.g. at a standstill close behind a parked car.
+        * Step N (4 points): the front corners of the reference's last pose at both extreme
+          headings, moved outward by the N box and the tube's position box (rotated to the
+          reference heading). Otherwise the separating line of a car ahead in the next lane may
+          cut diagonally through the ego's own lane within the horizon, and even braking in
+          lane is infeasible.
+
+        IRIS keeps them as required points after the reference points (in this order: a point
+        that conflicts with an obstacle is dropped with the ones after it).
         """
         cfg = self.mpc_config
-        ts = self._tube(mpc, float(x_ref[0, 2]), float(x_ref[0, 3]), W)
-        if ts is None:  # no RPI tube for this W: the MPC falls back anyway
-            ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), None)
+        ts = self._start_tube(mpc, x_ref, W)
         _, _, spread_lo, spread_hi = _tube_bounds(ts.Z_local.center, ts.Z_local.generators, cfg)
+        pe = np.asarray(cfg.perception_error, dtype=float)
+        x0 = np.asarray(perception.ego[:2], dtype=float)
         th0 = float(x_ref[0, 3])
-        heads = np.array([th0 - spread_lo, th0 + spread_hi])
-        corners = rectangle_corners(
-            np.broadcast_to(perception.ego[:2], (2, 2)),
-            heads,
+        start = rectangle_corners(
+            np.broadcast_to(x0, (2, 2)),
+            np.array([th0 - spread_lo, th0 + spread_hi]),
             perception.ego_length,
             perception.ego_width,
         ).reshape(-1, 2)
-        out = corners - np.asarray(perception.ego[:2])
+        out0 = start - x0
+        start = x0 + out0 + np.sign(out0) * pe
+        # step N: the front corners (rectangle_corners lists front-right, front-left first)
+        N = cfg.horizon
+        end = self._tube_corners(perception, ts, x_ref[N, :2], float(x_ref[N, 3]))[:, :2]
+        return np.concatenate((start, end.reshape(-1, 2)))
+
+    def _start_tube(
+        self, mpc: TubeMPC | NominalMPC, x_ref: FloatArray, W: DisturbanceBound
+    ) -> TubeSet:
+        """The tube at the reference's start, or the zero tube when there is none for ``W``."""
+        ts = self._tube(mpc, float(x_ref[0, 2]), float(x_ref[0, 3]), W)
+        if ts is None:  # no RPI tube for this W: the MPC falls back anyway
+            ts = mpc.tube(float(x_ref[0, 2]), float(x_ref[0, 3]), None)
+        return ts
+
+    def _tube_corners(
+        self, perception: Perception, ts: TubeSet, center: FloatArray, theta: float
+    ) -> FloatArray:
+        """Footprint corners of the tube's cross-section around a nominal pose, (2, 4, 2), m.
+
+        At both extreme headings ``theta - spread_lo`` and ``theta + spread_hi``, each corner is
+        moved outward by the N box and by the tube's position box (rotated to ``theta``) and
+        by the tube's centre: the corners of every footprint the MPC's constraint at that pose
+        covers, per axis.
+        """
+        cfg = self.mpc_config
+        Zc, Zg = ts.Z_local.center, ts.Z_local.generators
+        _, _, spread_lo, spread_hi = _tube_bounds(Zc, Zg, cfg)
         pe = np.asarray(cfg.perception_error, dtype=float)
-        return np.asarray(perception.ego[:2]) + out + np.sign(out) * pe
+        p = np.asarray(center, dtype=float)
+        corners = rectangle_corners(
+            np.broadcast_to(p, (2, 2)),
+            np.array([theta - spread_lo, theta + spread_hi]),
+            perception.ego_length,
+            perception.ego_width,
+        )
+        c, s = np.cos(theta), np.sin(theta)
+        R = np.array([[c, -s], [s, c]])
+        z_c = R @ Zc[:2]
+        z_r = np.abs(R @ Zg[:2]).sum(axis=1) if Zg.shape[1] else np.zeros(2)
+        return corners + np.sign(corners - p) * (pe + z_r) + z_c
 
     def _iris_region(
         self, perception: Perception, occ: Occupancy, required: FloatArray
