@@ -376,19 +376,19 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
         np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
     )
     x = np.array([15.0, 0.0, 10.7, 0.0])
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    per = Perception(x, (), road, 0.0, reference_speed=10.7)
     Z = mpc.tube(10.7, 0.0, W).Z_local
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
     h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
     assert abs(c) > g + h  # the heading range of Z is out of reach of |theta error| <= h
-    x_nom = filt._nominal_heading_state(x, mpc, W)
+    x_nom = filt._nominal_heading_state(per, x, mpc, W)
     shift = float(x_nom[3] - x[3])
     assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
     assert abs(shift) < abs(c)  # the smallest shift, not the whole centre
-    # an unbiased W leaves the state alone
+    # an unbiased W leaves a car heading along the road alone
     W0 = DisturbanceBound(-np.abs(W.hi), np.abs(W.hi))
-    assert np.array_equal(filt._nominal_heading_state(x, mpc, W0), x)
-    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
-    per = Perception(x, (), road, 0.0, reference_speed=10.7)
+    assert np.array_equal(filt._nominal_heading_state(per, x, mpc, W0), x)
     region = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
     status = {}
     for name, start in (("perceived", x), ("nominal", x_nom)):
@@ -396,6 +396,38 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
         x_ref = filt._reference(plan.t, plan.states(), start)
         status[name] = filt._solve(mpc, x, x_ref, region, W, None).status
     assert status == {"perceived": "infeasible", "nominal": "ok"}
+
+
+def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> None:
+    """Standing 1.25 m right of the lane centre with the nose 0.08 rad toward it (a learned,
+    unbiased W). From a reference that starts at the perceived heading the footprint sweep of
+    the tube's heading range swings the rear corners off the road and the QP is infeasible on
+    the IRIS region (the car would stand there for good); the reference starts at the heading
+    consistent with the tube that is nearest the road's, and the same QP is solved."""
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    x = np.array([20.0, -1.25, 0.0, 0.08])
+    per = Perception(x, (), road, 0.0, reference_speed=15.0)
+    W = DisturbanceBound(
+        np.array([-0.005, -0.012, -0.011, -0.005]), np.array([0.008, 0.008, 0.021, 0.0064])
+    )
+    filt = _filter()
+    mpc, planner, _ = filt._lazy()
+    Z = mpc.tube(0.0, 0.08, W).Z_local
+    c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
+    h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
+    x_nom = filt._nominal_heading_state(per, x, mpc, W)
+    shift = float(x_nom[3] - x[3])
+    assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
+    assert 0.0 <= x_nom[3] < x[3]  # toward the road's heading 0, not past it
+    occ = predict((), 4.0, 0.1, filt.prediction_config)
+    status = {}
+    for name, start in (("perceived", x), ("toward the road", x_nom)):
+        plan = planner.plan(filt._frenet(per, start), occ, road, reference_speed=15.0)
+        x_ref = filt._reference(plan.t, plan.states(), start)
+        required = np.concatenate((x_ref[1:4, :2], filt._footprint_points(per, mpc, x_ref, W)))
+        X_c, _ = filt._iris_region(per, occ, required)
+        status[name] = filt._solve(mpc, x, x_ref, X_c, W, np.array([2.0, 0.0])).status
+    assert status == {"perceived": "infeasible", "toward the road": "ok"}
 
 
 def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
@@ -415,7 +447,7 @@ def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
     mpc, _, _ = filt._lazy()
     cfg_p = filt.planner_config
     occ = predict(per.obstacles, cfg_p.horizon, cfg_p.dt, filt.prediction_config)
-    x_nom = filt._nominal_heading_state(x, mpc, W)
+    x_nom = filt._nominal_heading_state(per, x, mpc, W)
     brake = emergency_stop_plan(filt._frenet(per, x_nom), road, filt._braking_config(-4.0))
     x_ref = filt._reference(brake.t, brake.states(), x_nom)
     pts = filt._footprint_points(per, mpc, x_ref, W)

@@ -26,10 +26,10 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    maneuver against the new prediction; without one it brakes at the actuator limit, holding
    its lane.
 
-When a biased W puts the tube's heading range out of reach of the nominal heading bound, the
-plan and the MPC reference start at the perceived heading moved just enough
-(:meth:`SafetyFilter._nominal_heading_state`), and IRIS keeps the car's own footprint points of
-the first MPC constraint in its region.
+The plan and the MPC reference start at the heading nearest the road's among those consistent
+with the tube (:meth:`SafetyFilter._nominal_heading_state`; the perceived heading when the W is
+unbiased and the car drives along the road), and IRIS keeps in its region the car's own
+footprint points of the first MPC constraint and the front corners of the reference's last pose.
 
 The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
 commands, never the true state.
@@ -514,18 +514,31 @@ class SafetyFilter:
             return None
 
     def _nominal_heading_state(
-        self, x: FloatArray, mpc: TubeMPC | NominalMPC, W: DisturbanceBound
+        self,
+        perception: Perception,
+        x: FloatArray,
+        mpc: TubeMPC | NominalMPC,
+        W: DisturbanceBound,
     ) -> FloatArray:
-        """The perceived state with its heading moved just enough for the tube, (4,).
+        """The perceived state with its heading moved toward the road's, inside the tube, (4,).
 
         The robust MPC needs ``x - xbar_0 in Z`` and ``|theta_bar_0 - theta_ref_0| <= h``, so
-        ``theta_ref_0 - theta_hat`` must lie in ``[-(c + g) - h, -(c - g) + h]`` (``c ± g`` the
-        heading range of ``Z``). A perception heading bias makes the residual one-signed
-        sideways, the learned ``W`` biased and ``Z`` off-centre in heading; when ``|c| > g + h``
-        that interval misses 0 and a reference starting at the perceived heading makes the QP
-        infeasible from its first step. The plan and the reference then start at the heading
-        moved by the smallest shift in the interval (5 mrad inside it); otherwise (the usual
-        case) ``x`` is returned unchanged. The nominal filter uses ``x`` itself.
+        any start heading ``theta_ref_0`` of the reference with ``theta_ref_0 - theta_hat`` in
+        ``[-(c + g) - h, -(c - g) + h]`` (``c ± g`` the heading range of ``Z``) is consistent
+        with the tube, and the plan and the reference start at the one nearest the road's
+        heading ``theta_road(s)`` (5 mrad inside the interval). Why not simply the perceived
+        heading:
+
+        * the footprint constraint sweeps ``theta_ref ± (h + g + N_theta)``; a car standing
+          near its lane's outer marking with its nose toward the lane centre (say 0.08 rad)
+          swung its rear corners off the road at the far end of that range, every QP was
+          infeasible and, unable to move sideways at a standstill, it stood there for good;
+        * a perception heading bias makes the residual one-signed sideways, the learned ``W``
+          biased and ``Z`` off-centre in heading; when ``|c| > g + h`` the interval misses the
+          perceived heading itself and the QP was infeasible from its first step.
+
+        The perceived state is returned unchanged when the road's heading is the nearest; the
+        nominal filter uses ``x`` itself.
         """
         if not self.config.robust or self.mpc_config.nominal_heading_error is None:
             return x
@@ -537,11 +550,18 @@ class SafetyFilter:
         g = float(np.abs(G[3]).sum()) if G.shape[1] else 0.0
         h = float(self.mpc_config.nominal_heading_error)
         lo, hi = -(c + g) - h, -(c - g) + h
-        if lo <= 0.0 <= hi or hi < lo:
+        if hi < lo:
             return x
+        ref = perception.road.reference
+        s, _ = ref.to_frenet(x[:2])
+        th_road = float(ref.evaluate(float(s))[2])
+        to_road = float(np.angle(np.exp(1j * (th_road - float(x[3])))))
         eps = min(0.005, 0.5 * (hi - lo))
+        shift = min(max(to_road, lo + eps), hi - eps)
+        if shift == to_road and abs(to_road) < 1e-12:
+            return x
         out = x.copy()
-        out[3] += lo + eps if lo > 0.0 else hi - eps
+        out[3] += shift
         return out
 
     def _margin(self, sol: MPCSolution | None) -> float:
@@ -924,7 +944,7 @@ class SafetyFilter:
         # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted),
         # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
-        x_nom = self._nominal_heading_state(x, mpc, W)
+        x_nom = self._nominal_heading_state(perception, x, mpc, W)
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
             # the plan starts from the commanded acceleration; a standing car pressing the
