@@ -113,9 +113,7 @@ def test_mrpi_tightness_and_outer_bound() -> None:
         assert np.all(hZ <= hF + eps * np.abs(D).sum(axis=1) + 1e-9)
 
 
-def test_mrpi_bicycle_fast_and_box_forms() -> None:
-    import time
-
+def test_mrpi_bicycle_box_forms() -> None:
     AK = bicycle_AK()
     lo = np.array([-0.05, -0.05, -0.1, -0.02])
     hi = np.array([0.05, 0.06, 0.1, 0.02])
@@ -128,11 +126,7 @@ def test_mrpi_bicycle_fast_and_box_forms() -> None:
     check_rpi(AK, Z1, Zonotope.from_box(lo, hi), D)
     s, alpha = mrpi_parameters(AK, (lo, hi))
     assert s >= 1 and 0 < alpha < 1
-    t0 = time.perf_counter()
-    for _ in range(20):
-        mrpi_zonotope(AK, (lo, hi))
-    per_call = (time.perf_counter() - t0) / 20
-    assert per_call < 5e-3  # target well under 1 ms; generous bound for a loaded CI machine
+    # its speed is measured in benchmarks/sets.py, not asserted here (CI machines are noisy)
 
 
 def test_mrpi_errors_and_degenerate_w() -> None:
