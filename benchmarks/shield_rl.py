@@ -233,7 +233,8 @@ def report(
         f"- Timesteps per run: PPO {meta['ppo_steps']:,}, SAC {meta['sac_steps']:,} (the same for "
         "the shielded and the unshielded agent of an algorithm); "
         f"{meta['n_envs']} envs per run ({meta['vec_env']}), training episodes capped at "
-        f"{meta['max_episode_steps']} steps ({meta['max_episode_steps'] * 0.05:.0f} s).",
+        f"{meta['max_episode_steps']} steps ({meta['max_episode_steps'] * 0.05:.0f} s); "
+        f"training seed {meta.get('train_seed', '?')}.",
         f"- Shielded training: tube shield (`robust=True`), correction penalty "
         f"{meta['correction_penalty']} × correction² on the reward; evaluation shield: "
         "`ShieldConfig()` defaults (no penalty).",
@@ -663,6 +664,7 @@ def main() -> None:
         "eval_max_steps": args.eval_max_steps,
         "eval_seeds": [EVAL_SEED_OFFSET, EVAL_SEED_OFFSET + args.eval_episodes - 1],
         "correction_penalty": args.correction_penalty,
+        "train_seed": args.seed,
         "workers": args.workers,
         "cpus": os.cpu_count(),
         "platform": platform.platform(),
