@@ -430,3 +430,37 @@ def test_contact_kernel_matches_the_numpy_geometry() -> None:
                     out[3:], [s_t, d_t, th_ref[0], d_p, th_ref[1], kap[1], kap[2]], atol=1e-9
                 )
     assert n_hit > 10 and n_off > 10  # both branches were exercised
+
+
+@pytest.mark.parametrize("backend", ["compiled", "highway-env"])
+def test_idm_car_braking_behind_a_parked_car_stops_and_never_reverses(backend: str) -> None:
+    """An IDM car closing on a parked car brakes to a stop; its speed never goes below 0.
+
+    The situation of the soak run's seed 98: an IDM car at 9.5 m/s, 10 m behind a parked car.
+    highway-env's own speed floor (``Vehicle.MIN_SPEED`` = -40 m/s) let it overshoot into reverse
+    (-1.3 m/s) and back into the ego stopped behind it. Truth: a car that stops stays put, so its
+    position never decreases along the lane.
+    """
+    from safe_tube_env.envs.scenarios import ScenarioSpec, TrafficCar, build_scenario
+    from safe_tube_env.envs.traffic import Traffic
+
+    base = build_scenario("overtake", np.random.default_rng(0))
+    cars = (
+        TrafficCar("main", 0, 18.3, 9.5, kind="idm", target_speed=9.5),
+        TrafficCar("main", 0, 33.4, 0.0, kind="parked", target_speed=0.0),
+    )
+    spec = ScenarioSpec(base.name, base.roads, base.ego_start, 10.0, cars, 10.0)
+    traffic = Traffic(spec, np.random.default_rng(0), backend=backend)
+    assert traffic.backend == backend
+    traffic.set_ego(np.array([-100.0, 0.0, 0.0, 0.0]))  # far behind: only the parked car matters
+    x_prev = traffic.states()[0, 0]
+    speeds = []
+    for k in range(200):
+        traffic.step(0.05, decide=k % 2 == 0)
+        x, _, v, _ = traffic.states()[0]
+        speeds.append(v)
+        assert v >= 0.0
+        assert x >= x_prev - 1e-12
+        x_prev = x
+    assert min(speeds) == 0.0  # it did brake to a standstill (the case the floor is for)
+    assert traffic.states()[0, 0] + 2.5 < 33.4 - 2.5  # and stopped short of the parked car

@@ -17,6 +17,11 @@ Two interchangeable backends move the cars:
   backends agree to rounding (``tests/test_env.py`` compares them on every scenario), at about a
   twentieth of the cost. ``"auto"`` (default) picks it whenever the scenario needs nothing else
   (no MOBIL lane changes, no branching roads).
+
+One departure from highway-env in both backends: an IDM car's speed is clipped at 0 after each
+step. highway-env allows speeds down to ``Vehicle.MIN_SPEED`` (-40 m/s), so a car that brakes hard
+behind a stopped one overshoots into reverse and drives backwards into whatever stopped behind
+it; the prediction of :mod:`safe_tube_env.prediction` (like real cars) has ``v >= 0``.
 """
 
 from __future__ import annotations
@@ -333,7 +338,9 @@ def _traffic_step(
         state[i, 0] += v * math.cos(h + beta) * dt
         state[i, 1] += v * math.sin(h + beta) * dt
         state[i, 3] = h + v * math.sin(beta) / (length[i] / 2.0) * dt
-        state[i, 2] = v + action[i, 1] * dt
+        # a braking car stops: highway-env's MIN_SPEED (-40 m/s) would let an IDM car that
+        # overshoots behind a stopped one drive backwards, which the prediction (v >= 0) excludes
+        state[i, 2] = max(v + action[i, 1] * dt, 0.0)
         if k == 0:
             lane_idx[i] = _closest_lane(lanes, state[i, 0], state[i, 1], state[i, 3])
 
@@ -518,6 +525,7 @@ class Traffic:
                 if decide:
                     veh.act()
                 veh.step(dt)
+                veh.speed = max(float(veh.speed), 0.0)  # never backwards (as in _traffic_step)
             elif kind == "constant":
                 veh.act({"acceleration": 0.0, "steering": 0.0})
                 veh.step(dt)
