@@ -31,7 +31,7 @@ test-slow: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check safe_tube_env tests benchmarks
 	$(VENV)/bin/ruff format --check safe_tube_env tests benchmarks
-	$(VENV)/bin/mypy safe_tube_env
+	$(VENV)/bin/mypy safe_tube_env tests benchmarks
 
 bench-throughput: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(PY) benchmarks/env_throughput.py

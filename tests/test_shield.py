@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pickle
-from typing import cast
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -212,9 +212,9 @@ def _crossing_perception(ego_x: float, cross_y: float) -> Perception:
     )
 
 
-def _filter(**changes: float) -> SafetyFilter:
+def _filter(**changes: Any) -> SafetyFilter:
     return SafetyFilter(
-        ShieldConfig(**changes),  # type: ignore[arg-type]
+        ShieldConfig(**changes),
         dt=0.05,
         wheelbase=2.5,
         u_low=np.array([-6.0, -0.5]),
