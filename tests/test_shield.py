@@ -477,3 +477,40 @@ def test_iris_region_keeps_the_cars_own_footprint() -> None:
     pts = filt._footprint_points(per, mpc, res.x_ref, res.W)
     assert np.all(res.iris_A @ pts.T <= res.iris_b[:, None] + 1e-9)
     assert res.mpc is not None and res.mpc.status == "ok"
+
+
+def test_last_resort_braking_steers_on_the_bias_corrected_heading() -> None:
+    """A perception heading bias ``b`` (what a one-signed lateral W says: the tube's heading
+    centre ``c`` equals ``b``, checked against ``-w_lat / (v dt)``). The last-resort braking law
+    steers on ``theta_hat - c``: the true car, braking from 10.7 m/s on a straight lane, stays in
+    it. Steering the biased perceived heading instead (``c`` taken as 0) turns the true heading
+    away by ``b`` and the car drifts sideways; truth: the simulated true state."""
+    from safe_tube_env.dynamics import KinematicBicycle
+
+    filt = _filter()
+    mpc, _, _ = filt._lazy()
+    W = DisturbanceBound(
+        np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
+    )
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    x0 = np.array([20.0, 0.0, 10.7, 0.0])
+    filt._nominal_heading_state(Perception(x0, (), road, 0.0, 10.7), x0, mpc, W)
+    c = filt._heading_bias
+    implied_b = -0.5 * (W.lo[1] + W.hi[1]) / (10.7 * 0.05)
+    assert c == pytest.approx(implied_b, abs=0.005) and c < -0.05
+    model = KinematicBicycle(2.5)
+    drift = {}
+    for name, bias_estimate in (("corrected", c), ("perceived", 0.0)):
+        filt._heading_bias = bias_estimate
+        x = x0.copy()
+        for _ in range(200):
+            seen = x + np.array([0.0, 0.0, 0.0, c])  # the perceived state, heading biased by c
+            x = model.step(
+                x, filt._braking_input(Perception(seen, (), road, 0.0, 10.7), seen), 0.05
+            )
+            if x[2] <= 0.0:
+                break
+        assert x[2] == pytest.approx(0.0, abs=1e-9)  # it braked to a stop
+        drift[name] = abs(float(x[1]))
+    assert drift["corrected"] < 0.1
+    assert drift["perceived"] > 0.4

@@ -425,6 +425,7 @@ class SafetyFilter:
         self._backup: Trajectory | None = None
         self._backup_brake_time = -np.inf  # absolute time the committed backup starts braking
         self._step = 0
+        self._heading_bias = 0.0  # heading centre of Z this step (see _braking_input), rad
         self._a_brake = 0.9 * float(self.u_low[0])
         self._last_x_ref: FloatArray | None = None
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
@@ -540,12 +541,14 @@ class SafetyFilter:
         The perceived state is returned unchanged when the road's heading is the nearest; the
         nominal filter uses ``x`` itself.
         """
+        self._heading_bias = 0.0
         if not self.config.robust or self.mpc_config.nominal_heading_error is None:
             return x
         ts = self._tube(mpc, max(float(x[2]), 0.0), float(x[3]), W)
         if ts is None:  # no tube for this W: the MPC falls back anyway
             return x
         c = float(ts.Z_local.center[3])
+        self._heading_bias = c
         G = ts.Z_local.generators
         g = float(np.abs(G[3]).sum()) if G.shape[1] else 0.0
         h = float(self.mpc_config.nominal_heading_error)
@@ -1156,13 +1159,22 @@ class SafetyFilter:
         self._a_brake = 0.9 * a_min
 
     def _braking_input(self, perception: Perception, x: FloatArray) -> FloatArray:
-        """Maximum braking with a lane-holding steering law (the last resort), physical (2,)."""
+        """Maximum braking with a lane-holding steering law (the last resort), physical (2,).
+
+        The heading it steers on is the perceived one minus the heading centre ``c`` of this
+        step's tube Z (0 for the nominal filter or a centred W). A perception heading bias ``b``
+        makes the residual one-signed sideways (``-v dt b`` per step), and the tube's error
+        then settles at ``theta_hat - theta_bar = c ≈ b``, so ``theta_hat - c`` is the heading
+        the car actually moves along. Steering the biased perceived heading to the lane's (as
+        this law first did) turned the true heading away by ``b``: at strong noise
+        (``b ≈ -0.15`` rad) a car braking at 16 m/s drifted 0.7 m sideways off the road.
+        """
         road = perception.road
         s, d = road.reference.to_frenet(x[:2])
         _, _, th_ref, kappa = road.reference.evaluate(s)
         offsets = np.asarray(road.lane_offsets)
         d_lane = offsets[np.argmin(np.abs(offsets - d))]
-        err = float(np.angle(np.exp(1j * (x[3] - th_ref))))
+        err = float(np.angle(np.exp(1j * (x[3] - self._heading_bias - th_ref))))
         delta = np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane)
         return np.clip(np.array([self.u_low[0], delta]), self.u_low, self.u_high)
 
