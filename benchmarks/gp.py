@@ -202,6 +202,10 @@ class LaneKeeper:
 LEARNERS: dict[str, tuple[GPConfig, bool]] = {
     "default, c=3": (GPConfig(), True),
     "default + conformal(0.99)": (GPConfig(calibration="conformal"), True),
+    "default + conformal(0.99) per output (the shield's)": (
+        GPConfig(calibration="conformal", calibration_scores="per_output"),
+        True,
+    ),
     "n_max=200, min_points=20 (old defaults)": (
         GPConfig(n_max=200, min_points=20),
         True,
