@@ -464,8 +464,8 @@ def headline(evals: dict[str, dict[str, Any]], goals: dict[str, Any], algos: lis
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
-    ap.add_argument("--ppo-steps", type=int, default=60_000)
-    ap.add_argument("--sac-steps", type=int, default=40_000)
+    ap.add_argument("--ppo-steps", type=int, default=120_000)
+    ap.add_argument("--sac-steps", type=int, default=120_000)
     ap.add_argument("--n-envs", type=int, default=2, help="envs per training run")
     ap.add_argument(
         "--subproc",

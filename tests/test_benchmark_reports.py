@@ -21,7 +21,7 @@ def _load(name: str) -> ModuleType:
     return mod
 
 
-def _summary(seed: int, ret: float, ref: float, same: float) -> dict[str, object]:
+def _summary(seed: int, ret: float, ref: float, same: float, **meta: object) -> dict[str, object]:
     goal = {
         "collisions": 0,
         "offroads": 0,
@@ -35,7 +35,7 @@ def _summary(seed: int, ret: float, ref: float, same: float) -> dict[str, object
         "within_10pct_same_seeds": same >= 0.9 * ref,
     }
     return {
-        "meta": {"train_seed": seed, "code": "abc"},
+        "meta": {"train_seed": seed, "code": "abc", **meta},
         "train": {},
         "eval": {},
         "goals": {"ppo: trained with shield": goal},
@@ -68,3 +68,39 @@ def test_seed_table_rejects_missing_or_foreign_files(tmp_path: Path) -> None:
     bad.write_text(json.dumps({"meta": {}}))
     with pytest.raises(ValueError, match="missing goals"):
         mod.main([str(bad)])
+
+
+def _write_runs(tmp_path: Path, metas: list[dict[str, object]]) -> list[str]:
+    paths = []
+    for seed, meta in enumerate(metas):
+        s = _summary(seed, 90.0 + 10 * seed, 100.0, 95.0, **meta)
+        p = tmp_path / f"m{seed}.json"
+        p.write_text(json.dumps(s))
+        paths.append(str(p))
+    return paths
+
+
+def test_seed_table_refuses_runs_with_different_budgets(tmp_path: Path) -> None:
+    mod = _load("shield_rl_seeds")
+    paths = _write_runs(tmp_path, [{"ppo_steps": 120_000}, {"ppo_steps": 60_000}])
+    md = tmp_path / "seeds.md"
+    with pytest.raises(ValueError, match=r"ppo_steps: 120000 .*60000"):
+        mod.main([*paths, "--md", str(md)])
+    assert not md.exists()  # nothing written for a refused set
+    assert mod.main([*paths, "--md", str(md), "--allow-mixed"]) == 0
+    assert "| 120k / ? |" in md.read_text() and "| 60k / ? |" in md.read_text()
+
+
+def test_seed_figure_is_drawn_from_the_ratios(tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    mod = _load("shield_rl_seeds")
+    paths = _write_runs(tmp_path, [{}, {}, {}])
+    runs = [(Path(p), mod.load_summary(Path(p))) for p in paths]
+    ratios = mod.agent_ratios(runs)
+    assert ratios["ppo: trained with shield"]["ratio"] == pytest.approx([0.9, 1.0, 1.1])
+    png = tmp_path / "seeds.png"
+    assert mod.main([*paths, "--md", str(tmp_path / "s.md"), "--png", str(png)]) == 0
+    img = mpimg.imread(png)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 400
+    assert "![ratios](seeds.png)" in (tmp_path / "s.md").read_text()
