@@ -514,3 +514,45 @@ def test_last_resort_braking_steers_on_the_bias_corrected_heading() -> None:
         drift[name] = abs(float(x[1]))
     assert drift["corrected"] < 0.1
     assert drift["perceived"] > 0.4
+
+
+def test_last_resort_braking_holds_the_lane_of_the_last_verified_backup() -> None:
+    """Mid-pass, more than half-way into the next lane, 10 m behind a slower car in that lane.
+    No backup verifies there, so the shield brakes at the limit. It then holds the lane its
+    last verified backup ended in (the ego's own lane, verified clear a second before), not the
+    nearest lane, which is the slow car's. Truth: the simulated true car and the slow car
+    driving on at its speed; holding the nearest lane rear-ends it."""
+    from safe_tube_env.dynamics import KinematicBicycle
+
+    road = Road(ReferenceLine([Segment(400.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+
+    def slow_car(t: float) -> PerceivedObstacle:
+        return PerceivedObstacle(
+            np.array([57.0 + 4.0 * t, 4.0, 4.0, 0.0]), 5.0, 2.0, road.reference
+        )
+
+    filt = _filter()
+    # a second before, in its own lane: a braking backup in lane 0 is verified
+    x_prev = np.array([34.0, 0.5, 15.0, 0.05])
+    res = filt.project(Perception(x_prev, (slow_car(-1.0),), road, -1.0, 15.0), np.zeros(2))
+    assert res.status == "ok"
+    assert filt._safe_lane_d is not None and abs(filt._safe_lane_d) < 1.0
+    x0 = np.array([47.0, 2.2, 15.0, 0.0])
+    res = filt.project(Perception(x0, (slow_car(0.0),), road, 0.0, 15.0), np.array([0.0, 0.1]))
+    assert res.status == "infeasible" and res.u[0] == -6.0
+    assert res.u[1] < 0.0  # it steers back toward its own lane
+    model = KinematicBicycle(2.5)
+    hit = {}
+    for name, safe_d in (("last verified backup's lane", filt._safe_lane_d), ("nearest", None)):
+        filt._safe_lane_d = safe_d
+        filt._heading_bias = 0.0
+        x, hit[name] = x0.copy(), False
+        for k in range(80):
+            t = k * 0.05
+            car = slow_car(t)
+            u = filt._braking_input(Perception(x, (car,), road, t, 15.0), x)
+            ego_box = rectangle_corners(x[:2], float(x[3]), 5.0, 2.0)
+            car_box = rectangle_corners(car.state[:2], 0.0, 5.0, 2.0)
+            hit[name] = hit[name] or bool(polygons_overlap(ego_box, car_box))
+            x = model.step(x, u, 0.05)
+    assert hit == {"last verified backup's lane": False, "nearest": True}

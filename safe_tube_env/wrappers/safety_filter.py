@@ -426,6 +426,8 @@ class SafetyFilter:
         self._backup_brake_time = -np.inf  # absolute time the committed backup starts braking
         self._step = 0
         self._heading_bias = 0.0  # heading centre of Z this step (see _braking_input), rad
+        # lateral offset where the last verified backup ends (the lane the last resort brakes in)
+        self._safe_lane_d: float | None = None
         self._a_brake = 0.9 * float(self.u_low[0])
         self._last_x_ref: FloatArray | None = None
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
@@ -1014,6 +1016,7 @@ class SafetyFilter:
                         t_b = perception.time + self.dt
                         self._backup = Trajectory(t_b, cfg_p.dt, bplan.states())
                         self._backup_brake_time = t_b + cruise
+                        self._safe_lane_d = float(bplan.d[-1])
                         break
             if not ok:
                 chosen, status, reason = self._track_backup(
@@ -1104,13 +1107,15 @@ class SafetyFilter:
             # re-verify the remainder (the same maneuver: the rest of its keep-speed phase, then
             # the braking) against the new prediction
             j = min(1, len(states) - 1)
-            verified, _ = self._verify_backup(
+            verified, rplan = self._verify_backup(
                 perception,
                 states[j],
                 occ_b,
                 margin,
                 cruise_time=max(self._backup_brake_time - (now + t_rel[j]), 0.0),
             )
+            if verified:
+                self._safe_lane_d = float(rplan.d[-1])
         if not verified:
             # the car brakes at the actuator limit; the same braking from the current perceived
             # state is kept as the backup that is re-verified next step (a gentler plan would
@@ -1168,12 +1173,19 @@ class SafetyFilter:
         the car actually moves along. Steering the biased perceived heading to the lane's (as
         this law first did) turned the true heading away by ``b``: at strong noise
         (``b ≈ -0.15`` rad) a car braking at 16 m/s drifted 0.7 m sideways off the road.
+
+        The lane it holds is the one the last verified backup ended in (the lane that was
+        verified clear), else the nearest lane. Holding the nearest lane (as this law first
+        did) steered a car that was more than half-way into the next lane, mid-pass, into
+        that lane and onto the slower car in it (shielded evaluation, seed 1000096 of the
+        training-seed-2 run: a rear-end collision at 8.6 m/s after 2 s of braking).
         """
         road = perception.road
         s, d = road.reference.to_frenet(x[:2])
         _, _, th_ref, kappa = road.reference.evaluate(s)
         offsets = np.asarray(road.lane_offsets)
-        d_lane = offsets[np.argmin(np.abs(offsets - d))]
+        d_target = d if self._safe_lane_d is None else self._safe_lane_d
+        d_lane = offsets[np.argmin(np.abs(offsets - d_target))]
         err = float(np.angle(np.exp(1j * (x[3] - self._heading_bias - th_ref))))
         delta = np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane)
         return np.clip(np.array([self.u_low[0], delta]), self.u_low, self.u_high)
