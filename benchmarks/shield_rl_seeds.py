@@ -165,19 +165,14 @@ def seed_table(runs: list[tuple[Path, dict[str, Any]]]) -> str:
     str
         The Markdown text.
     """
-    agents: list[str] = []
-    for _, s in runs:
-        for name in s["goals"]:
-            if name not in agents:
-                agents.append(name)
+    all_ratios = agent_ratios(runs)
     lines = [
         "| shielded agent | training seed | sources | steps (PPO / SAC) | eval collisions | "
         "mean return | reference (unshielded, safe eps) | ratio | same-seed ratio | within 10 % |",
         "|---|---:|---|---|---:|---:|---:|---:|---:|---|",
     ]
-    for name in agents:
-        ratios: list[float] = []
-        same: list[float] = []
+    for name, rec in all_ratios.items():
+        ratios, same = rec["ratio"], rec["same_seed_ratio"]
         collisions = 0
         for _, s in runs:
             g = s["goals"].get(name)
@@ -185,10 +180,6 @@ def seed_table(runs: list[tuple[Path, dict[str, Any]]]) -> str:
                 continue
             ratio = g.get("ratio")
             same_ratio = g.get("same_seed_ratio")
-            if ratio is not None:
-                ratios.append(float(ratio))
-            if same_ratio is not None:
-                same.append(float(same_ratio))
             collisions += int(g["collisions"])
             meta = s["meta"]
             steps = f"{_steps(meta.get('ppo_steps'))} / {_steps(meta.get('sac_steps'))}"
