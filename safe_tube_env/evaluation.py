@@ -36,6 +36,7 @@ import numpy as np
 
 SCENARIOS = ("overtake", "intersection", "curve")
 CONTROLLERS = ("nominal", "tube", "tube-oracle")
+DEFAULT_MAX_STEPS = 400  # steps per episode (0.05 s each) when a job does not say
 NOISES = ("paper", "strong", "extreme")
 
 
@@ -189,7 +190,8 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     traj["iris"] = []
     prev = None  # (result, perceived x, applied u)
     ref = info["perception"].road.reference
-    for _ in range(int(job.get("max_steps", 400))):
+    max_steps = int(job.get("max_steps", DEFAULT_MAX_STEPS))
+    for _ in range(max_steps):
         x_now = np.asarray(info["perception"].ego, dtype=float)
         if prev is not None:
             res_p, x_p, u_p = prev
@@ -264,6 +266,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "noise": noise,
         "controller": controller,
         "seed": seed,
+        "max_steps": max_steps,
         "steps": n_steps,
         "collision": collision,
         "offroad": offroad,
@@ -285,8 +288,20 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- running
-def _key(r: dict[str, Any]) -> tuple[str, str, str, int]:
-    return (r["scenario"], r["noise"], r["controller"], int(r["seed"]))
+def _key(r: dict[str, Any]) -> tuple[str, str, str, int, int | None]:
+    """What makes two episodes the same: scenario, noise, controller, seed and step budget.
+
+    A record without ``max_steps`` (written before the budget was recorded) matches no job, so
+    a rerun with any ``--max-steps`` redoes it instead of reusing an episode of unknown length.
+    """
+    ms = r.get("max_steps")
+    return (
+        r["scenario"],
+        r["noise"],
+        r["controller"],
+        int(r["seed"]),
+        None if ms is None else int(ms),
+    )
 
 
 def load_records(path: Path) -> list[dict[str, Any]]:
@@ -305,12 +320,15 @@ def load_records(path: Path) -> list[dict[str, Any]]:
 def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[str, Any]]:
     """Run the jobs not yet in ``path`` (in parallel) and append each record as it finishes.
 
-    Records made by other package sources (their ``code`` differs from
-    :func:`code_fingerprint`) do not count as done: they are moved to ``<path>.stale`` and
-    their jobs rerun, so the file always describes the current code.
+    A job is done when ``path`` holds a record with the same scenario, noise, controller, seed
+    and ``max_steps`` (a job without ``max_steps`` means :data:`DEFAULT_MAX_STEPS`), so a rerun
+    with another step budget runs its own episodes. Records made by other package sources
+    (their ``code`` differs from :func:`code_fingerprint`) do not count as done: they are moved
+    to ``<path>.stale`` and their jobs rerun, so the file always describes the current code.
     """
     from tqdm import tqdm
 
+    jobs = [{"max_steps": DEFAULT_MAX_STEPS, **j} for j in jobs]  # the key needs the budget
     code = code_fingerprint()
     old = load_records(path)
     current = [r for r in old if r.get("code") == code]
@@ -545,7 +563,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     ap.add_argument("--noise", nargs="+", default=["paper"], choices=NOISES)
     ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
-    ap.add_argument("--max-steps", type=int, default=400, help="steps per episode (0.05 s each)")
+    ap.add_argument(
+        "--max-steps", type=int, default=DEFAULT_MAX_STEPS, help="steps per episode (0.05 s each)"
+    )
     ap.add_argument(
         "--seed-offset", type=int, default=1000, help="first seed (held out from tests)"
     )

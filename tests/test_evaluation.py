@@ -111,3 +111,15 @@ def test_episode_record_and_jsonl_resume(tmp_path: Path) -> None:
     assert [r["code"] for r in load_records(path.with_name(path.name + ".stale"))] == [
         "000000000000"
     ]
+    # another step budget is another episode: it is run, not resumed from the 10-step records
+    longer = [dict(j, max_steps=12) for j in jobs]
+    both = run_jobs(longer, path, workers=1)
+    assert len(both) == 4
+    assert sorted(r["steps"] for r in both) == [10, 10, 12, 12]
+    assert all(r["steps"] == r["max_steps"] for r in both)
+    # a record that does not say its budget (older files) matches no job: it is rerun
+    recs = load_records(path)
+    for r in recs:
+        r.pop("max_steps")
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs[:1]))
+    assert len(run_jobs(jobs, path, workers=1)) == 3
