@@ -464,3 +464,44 @@ def test_idm_car_braking_behind_a_parked_car_stops_and_never_reverses(backend: s
         x_prev = x
     assert min(speeds) == 0.0  # it did brake to a standstill (the case the floor is for)
     assert traffic.states()[0, 0] + 2.5 < 33.4 - 2.5  # and stopped short of the parked car
+
+
+def test_random_scenario_spawns_no_car_inside_the_egos_stopping_distance() -> None:
+    """Every car spawned ahead in the ego's lane leaves room to stop (simulated braking).
+
+    The ego (bicycle model) keeps its start speed for ``SPAWN_REACTION`` s, then brakes at
+    ``SPAWN_BRAKE``; its front bumper must stop at least ``SPAWN_MARGIN`` m behind the rear of
+    a car parked where the car spawned. The old generator put cars 12 m ahead of an ego at up
+    to 12 m/s (stopping distance up to 24 m).
+    """
+    from safe_tube_env.dynamics import KinematicBicycle
+    from safe_tube_env.envs.scenarios import (
+        SPAWN_BRAKE,
+        SPAWN_MARGIN,
+        SPAWN_REACTION,
+        build_scenario,
+        spawn_clearance,
+    )
+
+    model = KinematicBicycle(2.7)
+    dt = 0.01
+    checked = 0
+    for seed in range(400):
+        spec = build_scenario("random", np.random.default_rng(seed))
+        if len(spec.roads) > 1:
+            continue  # the crossing family: its extra cars are in the other lane
+        v0 = spec.ego_start[2]
+        x = np.array([0.0, 0.0, v0, 0.0])
+        t = 0.0
+        while x[2] > 0.0:
+            a = 0.0 if t < SPAWN_REACTION else -SPAWN_BRAKE
+            x = model.step(x, np.array([a, 0.0]), dt)
+            t += dt
+        front = x[0] + 2.5
+        for car in spec.cars:
+            if car.road == "main" and car.lane == 0:
+                checked += 1
+                assert car.s - 2.5 - front >= SPAWN_MARGIN - 0.05, (seed, v0, car.s)
+    assert checked > 100
+    with pytest.raises(ValueError, match="v0"):
+        spawn_clearance(-1.0)

@@ -16,7 +16,14 @@ from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.envs.config import SCENARIOS
 from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 
-__all__ = ["SHOULDER", "RoadSpec", "ScenarioSpec", "TrafficCar", "build_scenario"]
+__all__ = [
+    "SHOULDER",
+    "RoadSpec",
+    "ScenarioSpec",
+    "TrafficCar",
+    "build_scenario",
+    "spawn_clearance",
+]
 
 SHOULDER = 1.0
 """Paved shoulder beyond the outer lane markings of every scenario road, m (drivable; leaving it
@@ -177,6 +184,27 @@ def _curve(rng: np.random.Generator, radius: float = 90.0, sign: float = 1.0) ->
     )
 
 
+SPAWN_BRAKE = 2.0  # m/s², the deceleration spawn_clearance assumes (module docstring below)
+SPAWN_REACTION = 0.5  # s at the start speed before braking
+SPAWN_MARGIN = 3.0  # m, for the perception and tube margins
+
+
+def spawn_clearance(v0: float, length: float = 5.0) -> float:
+    """Smallest centre distance ahead of the ego, in its lane, at which a random car spawns, m.
+
+    ``length + SPAWN_MARGIN + v0 SPAWN_REACTION + v0² / (2 SPAWN_BRAKE)``: the ego starting at
+    ``v0`` m/s can stop behind a car parked there (both ``length`` m long). Without it, a car
+    parked 12 m ahead of an ego starting at 10 m/s made a collision unavoidable for any
+    policy (soak seeds 198 and 258: the shield found no verified backup from the first step).
+    ``SPAWN_BRAKE`` is low on purpose: at the first step the shield's GP has no data yet, its
+    prior W gives a wide tube, and the tightened braking of its backups is only about
+    2.4 m/s² (it reaches about 4.6 m/s² once W is learned).
+    """
+    if not np.isfinite(v0) or v0 < 0.0:
+        raise ValueError(f"v0 must be a finite speed >= 0 m/s, got {v0!r}")
+    return length + SPAWN_MARGIN + v0 * SPAWN_REACTION + v0 * v0 / (2.0 * SPAWN_BRAKE)
+
+
 def _random(rng: np.random.Generator) -> ScenarioSpec:
     kind = rng.choice(["straight", "curve", "crossing"])
     v0 = float(rng.uniform(0.0, 12.0))
@@ -217,9 +245,12 @@ def _random(rng: np.random.Generator) -> ScenarioSpec:
     road = Road(ref, lane_offsets=offsets, lane_width=4.0, speed_limit=30.0, shoulder=SHOULDER)
     cars_list: list[TrafficCar] = []
     occupied: list[tuple[int, float]] = []
+    s_clear = spawn_clearance(v0)
     for _ in range(int(rng.integers(1, 6))):
         lane = int(rng.integers(0, n_lanes))
         s = float(rng.uniform(12.0, 150.0))
+        if lane == 0:  # in the ego's lane: beyond its stopping distance (spawn_clearance)
+            s = max(s, s_clear)
         if any(ln == lane and abs(s - s2) < 12.0 for ln, s2 in occupied):
             continue
         occupied.append((lane, s))
