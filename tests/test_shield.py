@@ -556,3 +556,49 @@ def test_last_resort_braking_holds_the_lane_of_the_last_verified_backup() -> Non
             hit[name] = hit[name] or bool(polygons_overlap(ego_box, car_box))
             x = model.step(x, u, 0.05)
     assert hit == {"last verified backup's lane": False, "nearest": True}
+
+
+@pytest.mark.parametrize("seed", [198, 258])
+def test_random_episodes_start_with_a_verified_backup(seed: int) -> None:
+    """The soak's two unavoidable collisions: a car parked 12 m ahead of an ego at ~10 m/s.
+
+    On the old random generator the shield found no verified backup from the first step
+    (status ``infeasible``) and the car hit the parked one at 2.7-3.9 m/s whatever the
+    policy did. Now such a car spawns beyond the ego's stopping distance, and holding the
+    throttle at zero for 1 s never needs the last resort.
+    """
+    env = TubeMPCShield(gym.make("SafeTube-Random-v0"))
+    env.reset(seed=seed)
+    for _ in range(20):
+        _, _, term, trunc, info = env.step(np.zeros(2, dtype=np.float32))
+        assert info["shield"]["status"] != "infeasible", info["shield"]["reason"]
+        assert not info["collision"]
+        if term or trunc:
+            break
+    env.close()
+
+
+def test_plan_rescue_tracks_the_plan_when_the_policy_is_refused_and_no_backup_is_left() -> None:
+    """A fresh filter (no committed backup), a leader 20 m ahead at the ego's 10 m/s, full
+    throttle: the policy's candidate is refused. Without the rescue the last resort brakes at
+    6 m/s²; with it the filter tracks the Frenet plan, whose own braking backup verifies. That
+    backup is checked against the leader braking at 6 m/s² from now until it stops
+    (sampled every 10 ms, until 10 s): the footprints never meet."""
+    road = Road(ReferenceLine([Segment(400.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    lead = PerceivedObstacle(np.array([70.0, 0.0, 10.0, 0.0]), 5.0, 2.0, road.reference)
+    per = Perception(np.array([50.0, 0.0, 10.0, 0.0]), (lead,), road, 0.0, reference_speed=15.0)
+    full = np.array([3.0, 0.0])
+    last_resort = _filter(plan_rescue=False).project(per, full)
+    assert last_resort.status == "infeasible" and last_resort.u[0] == -6.0
+    filt = _filter()
+    res = filt.project(per, full)
+    assert res.status == "fallback" and "tracking the plan" in res.reason
+    assert res.u[0] > -6.0 and np.all(np.isfinite(res.u))
+    backup = res.backup
+    assert backup is not None
+    for t in np.arange(backup.t0, 10.0, 0.01):
+        ego = backup.sample(min(t, backup.t_end))
+        tc = min(t, 10.0 / 6.0)
+        lead_x = 70.0 + 10.0 * tc - 3.0 * tc * tc
+        lead_rect = rectangle_corners(np.array([lead_x, 0.0]), 0.0, 5.0, 2.0)
+        assert not polygons_overlap(rectangle_corners(ego[:2], ego[3], 5.0, 2.0), lead_rect)

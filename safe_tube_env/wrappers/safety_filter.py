@@ -152,6 +152,11 @@ class ShieldConfig:
     correction_penalty : float
         Weight of the shield's correction ``|u_applied - u_policy|²`` (normalized) subtracted
         from the reward by the wrapper (0: off).
+    plan_rescue : bool
+        When the policy's candidate is refused and the committed backup no longer verifies,
+        try the candidate that tracks the Frenet plan (and its own backup) before the last
+        resort of maximum braking in lane. The full-stack agents (no policy command) are
+        unaffected: their candidate already tracks the plan.
     """
 
     robust: bool = True
@@ -170,6 +175,7 @@ class ShieldConfig:
     rest_horizon: float = 10.0
     cruise_times: tuple[float, ...] = (1.0, 2.0, 3.0)
     correction_penalty: float = 0.0
+    plan_rescue: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -737,6 +743,27 @@ class SafetyFilter:
         )
         return ok, plan
 
+    def _adopt_backup(
+        self, perception: Perception, sol: MPCSolution, occ_backup: Occupancy, margin: float
+    ) -> bool:
+        """Verify a backup from the candidate's next state ``sol.xbar[1]``; commit it if found.
+
+        Braking at once is tried first, then each of ``cruise_times`` (pass first, then
+        brake; the shortest keep-speed phase first). The first verified backup becomes the
+        committed one (with its braking start and final lane offset).
+        """
+        for cruise in (0.0, *self.config.cruise_times):
+            ok, bplan = self._verify_backup(
+                perception, sol.xbar[1], occ_backup, margin, cruise_time=cruise
+            )
+            if ok:
+                t_b = perception.time + self.dt
+                self._backup = Trajectory(t_b, self.config.planner.dt, bplan.states())
+                self._backup_brake_time = t_b + cruise
+                self._safe_lane_d = float(bplan.d[-1])
+                return True
+        return False
+
     def _tail_is_clear(self, perception: Perception, plan: Plan, margin: float) -> bool:
         """Whether a backup that still moves at the horizon's end stays clear until it stops.
 
@@ -1005,25 +1032,33 @@ class SafetyFilter:
         chosen = sol
         if self.config.backup_check:
             margin = self._margin(sol)
-            ok = False
-            if sol.status == "ok":
-                # brake at once, else pass first and then brake (shortest keep-speed phase first)
-                for cruise in (0.0, *self.config.cruise_times):
-                    ok, bplan = self._verify_backup(
-                        perception, sol.xbar[1], occ_b, margin, cruise_time=cruise
-                    )
-                    if ok:
-                        t_b = perception.time + self.dt
-                        self._backup = Trajectory(t_b, cfg_p.dt, bplan.states())
-                        self._backup_brake_time = t_b + cruise
-                        self._safe_lane_d = float(bplan.d[-1])
-                        break
+            ok = sol.status == "ok" and self._adopt_backup(perception, sol, occ_b, margin)
             if not ok:
                 chosen, status, reason = self._track_backup(
                     perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol
                 )
                 if sol.status != "ok" and status == "fallback":
                     reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
+            x_ref_last = self._last_x_ref
+            if status == "infeasible" and target is not None and self.config.plan_rescue:
+                # the policy's candidate is refused and the committed backup is lost: before
+                # the last resort, try the candidate that tracks the Frenet plan (its own
+                # verified backup restores the invariant, e.g. clearing a crossing lane
+                # instead of stopping in it)
+                alt = self._solve(mpc, x, x_ref, X_c, W, None)
+                self._add_mpc_timings(timings, alt)
+                if alt.status == "ok":
+                    self._update_brake(alt)
+                if alt.status == "ok" and self._adopt_backup(
+                    perception, alt, occ_b, self._margin(alt)
+                ):
+                    chosen, status = alt, "fallback"
+                    reason = (
+                        "candidate refused and the committed backup lost; tracking the plan "
+                        "(its backup is verified)"
+                    )
+                else:
+                    self._last_x_ref = x_ref_last
         timings["backup"] = time.perf_counter() - t0
 
         u = np.clip(chosen.u, self.u_low, self.u_high)
