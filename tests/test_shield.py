@@ -382,13 +382,13 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
     h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
     assert abs(c) > g + h  # the heading range of Z is out of reach of |theta error| <= h
-    x_nom = filt._nominal_heading_state(per, x, mpc, W)
+    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
     shift = float(x_nom[3] - x[3])
     assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
     assert abs(shift) < abs(c)  # the smallest shift, not the whole centre
     # an unbiased W leaves a car heading along the road alone
     W0 = DisturbanceBound(-np.abs(W.hi), np.abs(W.hi))
-    assert np.array_equal(filt._nominal_heading_state(per, x, mpc, W0), x)
+    assert np.array_equal(filt._nominal_heading_state(per, x, mpc, W0)[0], x)
     region = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
     status = {}
     for name, start in (("perceived", x), ("nominal", x_nom)):
@@ -415,7 +415,7 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
     Z = mpc.tube(0.0, 0.08, W).Z_local
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
     h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
-    x_nom = filt._nominal_heading_state(per, x, mpc, W)
+    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
     shift = float(x_nom[3] - x[3])
     assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
     assert 0.0 <= x_nom[3] < x[3]  # toward the road's heading 0, not past it
@@ -447,7 +447,7 @@ def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
     mpc, _, _ = filt._lazy()
     cfg_p = filt.planner_config
     occ = predict(per.obstacles, cfg_p.horizon, cfg_p.dt, filt.prediction_config)
-    x_nom = filt._nominal_heading_state(per, x, mpc, W)
+    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
     brake = emergency_stop_plan(filt._frenet(per, x_nom), road, filt._braking_config(-4.0))
     x_ref = filt._reference(brake.t, brake.states(), x_nom)
     pts = filt._footprint_points(per, mpc, x_ref, W)
@@ -494,8 +494,7 @@ def test_last_resort_braking_steers_on_the_bias_corrected_heading() -> None:
     )
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
     x0 = np.array([20.0, 0.0, 10.7, 0.0])
-    filt._nominal_heading_state(Perception(x0, (), road, 0.0, 10.7), x0, mpc, W)
-    c = filt._heading_bias
+    _, c = filt._nominal_heading_state(Perception(x0, (), road, 0.0, 10.7), x0, mpc, W)
     implied_b = -0.5 * (W.lo[1] + W.hi[1]) / (10.7 * 0.05)
     assert c == pytest.approx(implied_b, abs=0.005) and c < -0.05
     model = KinematicBicycle(2.5)

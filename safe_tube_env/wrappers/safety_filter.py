@@ -528,8 +528,8 @@ class SafetyFilter:
         x: FloatArray,
         mpc: TubeMPC | NominalMPC,
         W: DisturbanceBound,
-    ) -> FloatArray:
-        """The perceived state with its heading moved toward the road's, inside the tube, (4,).
+    ) -> tuple[FloatArray, float]:
+        """The perceived state with its heading moved toward the road's, inside the tube.
 
         The robust MPC needs ``x - xbar_0 in Z`` and ``|theta_bar_0 - theta_ref_0| <= h``, so
         any start heading ``theta_ref_0`` of the reference with ``theta_ref_0 - theta_hat`` in
@@ -548,21 +548,27 @@ class SafetyFilter:
 
         The perceived state is returned unchanged when the road's heading is the nearest; the
         nominal filter uses ``x`` itself.
+
+        Returns
+        -------
+        x_nom : ndarray, shape (4,)
+            ``x`` with the shifted heading.
+        heading_bias : float
+            The heading centre ``c`` of this step's tube ``Z``, rad (0 for the nominal filter
+            or without a tube); :meth:`_braking_input` steers on ``theta_hat - c``.
         """
-        self._heading_bias = 0.0
         if not self.config.robust or self.mpc_config.nominal_heading_error is None:
-            return x
+            return x, 0.0
         ts = self._tube(mpc, max(float(x[2]), 0.0), float(x[3]), W)
         if ts is None:  # no tube for this W: the MPC falls back anyway
-            return x
+            return x, 0.0
         c = float(ts.Z_local.center[3])
-        self._heading_bias = c
         G = ts.Z_local.generators
         g = float(np.abs(G[3]).sum()) if G.shape[1] else 0.0
         h = float(self.mpc_config.nominal_heading_error)
         lo, hi = -(c + g) - h, -(c - g) + h
         if hi < lo:
-            return x
+            return x, c
         ref = perception.road.reference
         s, _ = ref.to_frenet(x[:2])
         th_road = float(ref.evaluate(float(s))[2])
@@ -570,10 +576,10 @@ class SafetyFilter:
         eps = min(0.005, 0.5 * (hi - lo))
         shift = min(max(to_road, lo + eps), hi - eps)
         if shift == to_road and abs(to_road) < 1e-12:
-            return x
+            return x, c
         out = x.copy()
         out[3] += shift
-        return out
+        return out, c
 
     def _margin(self, sol: MPCSolution | None) -> float:
         """Radius added to the ego footprint in the backup check: tube position extent + N."""
@@ -976,7 +982,7 @@ class SafetyFilter:
         # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted),
         # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
-        x_nom = self._nominal_heading_state(perception, x, mpc, W)
+        x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W)
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
             # the plan starts from the commanded acceleration; a standing car pressing the
