@@ -6,7 +6,8 @@ of each component (prediction, planning, IRIS, GP, Z, QP assembly, QP solve, bac
 the whole step. Every MPC problem the shield solved is recorded and re-solved, in the same run,
 with each qpsolvers backend (DAQP, proxsuite cold start, OSQP, Clarabel) through a fresh MPC of
 the same configuration: the QP solve time per backend on the same problems and the agreement of
-the applied input with DAQP's.
+the applied input with DAQP's. Last, the step time with the plan rescue on and off
+(``ShieldConfig.plan_rescue``), the two runs of each scenario and seed back to back in this run.
 
 Usage::
 
@@ -28,7 +29,7 @@ import numpy as np
 
 import safe_tube_env  # noqa: F401
 from safe_tube_env.control.mpc import MPCConfig, TubeMPC
-from safe_tube_env.wrappers import TubeMPCShield
+from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
 from safe_tube_env.wrappers import safety_filter as sf
 
 COMPONENTS = (
@@ -42,6 +43,58 @@ COMPONENTS = (
     "backup",
     "total",
 )
+
+
+def rescue_cost(steps: int, seeds: int) -> list[str]:
+    """Shield step time with ``plan_rescue`` on and off, same scripted policy, same run.
+
+    Each (scenario, seed) runs with the rescue off and on, back to back (the order alternates,
+    after an untimed warm-up episode); after the first
+    rescued step the two episodes differ, so the rows compare the cost per step of the two
+    configurations on the same episode starts, not the same steps.
+    """
+    times: dict[bool, list[float]] = {False: [], True: []}
+    rescued = 0
+    warm = TubeMPCShield(gym.make("SafeTube-v0", scenario="overtake", noise="paper"))
+    warm.reset(seed=0)
+    for _ in range(50):  # compiled kernels and solver set-up are not timed
+        warm.step(np.array([1.0, 0.0], dtype=np.float32))
+    warm.close()
+    pair = 0
+    for scen in ("overtake", "intersection", "curve"):
+        for seed in range(seeds):
+            pair += 1
+            for on in (False, True) if pair % 2 else (True, False):  # alternate the order
+                env = TubeMPCShield(
+                    gym.make("SafeTube-v0", scenario=scen, noise="paper"),
+                    config=ShieldConfig(plan_rescue=on),
+                )
+                env.reset(seed=seed)
+                for k in range(steps):
+                    a = np.array([1.0, 0.3 * np.sin(0.05 * k)], dtype=np.float32)
+                    _, _, term, trunc, info = env.step(a)
+                    sh = info["shield"]
+                    times[on].append(1e3 * float(sh["timings"].get("total", 0.0)))
+                    rescued += on and "tracking the plan" in sh["reason"]
+                    if term or trunc:
+                        break
+                env.close()
+    off, on_ = np.asarray(times[False]), np.asarray(times[True])
+    return [
+        "## Plan rescue: step time with it off and on (same run, back to back)",
+        "",
+        f"{len(off)} / {len(on_)} steps; {rescued} steps rescued (tracking the plan).",
+        "",
+        "| plan_rescue | median ms | p99 ms | mean ms |",
+        "|---|---:|---:|---:|",
+        f"| off | {np.median(off):.3f} | {np.percentile(off, 99):.3f} | {off.mean():.3f} |",
+        f"| on | {np.median(on_):.3f} | {np.percentile(on_, 99):.3f} | {on_.mean():.3f} |",
+        "",
+        f"Ratio on / off: median {np.median(on_) / np.median(off):.3f}, "
+        f"p99 {np.percentile(on_, 99) / np.percentile(off, 99):.3f}, "
+        f"mean {on_.mean() / off.mean():.3f}.",
+        "",
+    ]
 
 
 def main() -> None:
@@ -157,6 +210,7 @@ def main() -> None:
             f"{(max(diffs) if diffs else float('nan')):.2e} "
             f"| {np.median(tb):.1f} / {np.max(tb):.1f} |"
         )
+    lines += ["", *rescue_cost(args.steps, args.seeds)]
     text = "\n".join(lines) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
