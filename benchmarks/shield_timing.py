@@ -49,9 +49,9 @@ def rescue_cost(steps: int, seeds: int) -> list[str]:
     """Shield step time with ``plan_rescue`` on and off, same scripted policy, same run.
 
     Each (scenario, seed) runs with the rescue off and on, back to back (the order alternates,
-    after an untimed warm-up episode); after the first
-    rescued step the two episodes differ, so the rows compare the cost per step of the two
-    configurations on the same episode starts, not the same steps.
+    after an untimed warm-up episode). After the first rescued step the two episodes differ,
+    so the rows compare the cost per step of the two configurations on the same episode
+    starts, not on the same steps.
     """
     times: dict[bool, list[float]] = {False: [], True: []}
     rescued = 0
