@@ -220,8 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     runs = [(p, load_summary(p)) for p in args.summaries]
-    if not args.allow_mixed:
+    mixed = ""
+    try:
         check_same_budget(runs)
+    except ValueError as err:
+        if not args.allow_mixed:
+            raise
+        mixed = (
+            f"**Mixed runs (tabulated with `--allow-mixed`)**: {str(err).split(': ', 1)[1]}.\n\n"
+        )
     text = (
         "# Shielded RL over training seeds\n\n"
         "Produced by `benchmarks/shield_rl_seeds.py` from "
@@ -229,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         + ". Each seed is one full `benchmarks/shield_rl.py` run (the same budget, the same "
         "100 held-out evaluation seeds); ratio = the shielded agent's mean return / the "
         "unshielded agent's mean return on its safe episodes (the same training seed); the goal "
-        "is a ratio >= 0.9.\n\n" + seed_table(runs)
+        "is a ratio >= 0.9.\n\n" + mixed + seed_table(runs)
     )
     if args.png is not None:
         plot_ratios(runs, args.png)

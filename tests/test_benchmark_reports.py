@@ -89,6 +89,10 @@ def test_seed_table_refuses_runs_with_different_budgets(tmp_path: Path) -> None:
     assert not md.exists()  # nothing written for a refused set
     assert mod.main([*paths, "--md", str(md), "--allow-mixed"]) == 0
     assert "| 120k / ? |" in md.read_text() and "| 60k / ? |" in md.read_text()
+    assert "**Mixed runs" in md.read_text() and "ppo_steps: 120000" in md.read_text()
+    same = _write_runs(tmp_path, [{"ppo_steps": 120_000}, {"ppo_steps": 120_000}])
+    assert mod.main([*same, "--md", str(md), "--allow-mixed"]) == 0
+    assert "Mixed runs" not in md.read_text()  # the warning only when they differ
 
 
 def test_seed_figure_is_drawn_from_the_ratios(tmp_path: Path) -> None:
