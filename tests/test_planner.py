@@ -140,6 +140,45 @@ def test_emergency_stop_plan_keeps_speed_for_the_cruise_time_then_brakes() -> No
         emergency_stop_plan(ego, TWO_LANES, cruise_time=-1.0)
 
 
+def test_emergency_stop_plan_accelerates_through_the_cruise_time_then_brakes() -> None:
+    """Closed form with ``cruise_accel = a``: s = s0 + v0 t + a t²/2 and s_dot = v0 + a t for
+    t <= T_c, then braking at a_min = -8 from v1 = v0 + a T_c; s_dot is the finite difference
+    of s; ``cruise_accel = 0`` gives the keep-speed plan exactly; the speed stops growing at
+    ``v_max``."""
+    ego = FrenetState(s=5.0, s_dot=12.0, d=0.6)
+    a, tc = 2.5, 1.5
+    plan = emergency_stop_plan(ego, TWO_LANES, cruise_time=tc, cruise_accel=a)
+    assert plan.emergency and plan.feasible
+    v1 = 12.0 + a * tc
+    ta = np.minimum(plan.t, tc)
+    tb = np.clip(plan.t - tc, 0.0, v1 / 8.0)
+    s_true = 5.0 + 12.0 * ta + 0.5 * a * ta**2 + v1 * tb - 4.0 * tb**2
+    np.testing.assert_allclose(plan.s, s_true, atol=1e-9)
+    v_true = np.where(plan.t < tc, 12.0 + a * plan.t, np.maximum(v1 - 8.0 * (plan.t - tc), 0.0))
+    np.testing.assert_allclose(plan.s_dot, v_true, atol=1e-9)
+    mid = 0.5 * (plan.s_dot[1:] + plan.s_dot[:-1])  # exact for piecewise-linear speed
+    kinks = np.zeros(len(mid), dtype=bool)
+    for t_k in (tc, tc + v1 / 8.0):  # end of the acceleration, the stop
+        kinks |= (plan.t[:-1] < t_k - 1e-9) & (plan.t[1:] > t_k + 1e-9)
+    np.testing.assert_allclose((np.diff(plan.s) / np.diff(plan.t))[~kinks], mid[~kinks])
+    np.testing.assert_allclose(plan.d, 0.6)
+    keep = emergency_stop_plan(ego, TWO_LANES, cruise_time=tc)
+    same = emergency_stop_plan(ego, TWO_LANES, cruise_time=tc, cruise_accel=0.0)
+    np.testing.assert_array_equal(same.states(), keep.states())
+    fast = emergency_stop_plan(
+        FrenetState(s=0.0, s_dot=33.0),
+        TWO_LANES,
+        PlannerConfig(v_max=35.0),
+        cruise_time=3.0,
+        cruise_accel=2.0,
+    )
+    assert fast.feasible and fast.s_dot.max() == pytest.approx(35.0)
+    # braking from the capped speed: 35 m/s after 1 s, kept to t = 3 s
+    assert fast.s[np.isclose(fast.t, 3.0)][0] == pytest.approx(33.0 + 1.0 + 35.0 * 2.0)
+    with pytest.raises(ValueError, match="cruise_accel"):
+        emergency_stop_plan(ego, TWO_LANES, cruise_time=tc, cruise_accel=-1.0)
+
+
 def test_config_validation_and_dt_mismatch() -> None:
     with pytest.raises(ValueError, match="multiple of dt"):
         PlannerConfig(terminal_times=(3.05,))

@@ -1148,6 +1148,8 @@ def _stop_profiles(
     d_lane: float,
     lateral: bool,
     cruise_time: float = 0.0,
+    cruise_accel: float = 0.0,
+    v_cap: float = np.inf,
 ) -> FloatArray:
     """Time grid and Frenet profiles of :func:`emergency_stop_plan`.
 
@@ -1169,6 +1171,10 @@ def _stop_profiles(
         Move to ``d_lane`` (else hold ``d0``).
     cruise_time : float
         Duration of the keep-speed phase before the braking, s (0: brake at once).
+    cruise_accel : float
+        Acceleration during that phase, m/s² (``>= 0``; 0 keeps the speed).
+    v_cap : float
+        Speed at which the acceleration of the phase stops, m/s.
 
     Returns
     -------
@@ -1177,8 +1183,15 @@ def _stop_profiles(
     """
     out = np.zeros((13, n_t))
     tc0 = max(cruise_time, 0.0)
+    # the phase before the braking: accelerate at cruise_accel for t_acc <= tc0 s (until v_cap),
+    # then keep the speed v1 it reached; the braking starts from v1 at tc0
+    t_acc = 0.0
+    if cruise_accel > 0.0 and v_cap > v0:
+        t_acc = min(tc0, (v_cap - v0) / cruise_accel)
+    v1 = v0 + cruise_accel * t_acc
     t_stop = v0 / -brake
     s_end = 0.5 * v0 * t_stop
+    t_stop1 = v1 / -brake
     c = np.zeros(6)
     if lateral:
         dp0 = d_dot0 / v0
@@ -1198,10 +1211,26 @@ def _stop_profiles(
     for k in range(n_t):
         t = dt * k
         tb = max(t - tc0, 0.0)  # time spent braking
-        tc = min(tb, t_stop)
-        sigma = v0 * (min(t, tc0) + tc) + 0.5 * brake * (tc * tc)
-        sd = max(v0 + brake * tb, 0.0)
-        sdd = brake if (t >= tc0 and tb < t_stop and v0 > 0.0) else 0.0
+        if t_acc > 0.0:
+            ta = min(t, t_acc)
+            tc = min(tb, t_stop1)
+            sigma = (
+                v0 * ta
+                + 0.5 * cruise_accel * (ta * ta)
+                + v1 * (min(t, tc0) - ta + tc)
+                + 0.5 * brake * (tc * tc)
+            )
+            if t < tc0:
+                sd = v0 + cruise_accel * ta
+                sdd = cruise_accel if t < t_acc else 0.0
+            else:
+                sd = max(v1 + brake * tb, 0.0)
+                sdd = brake if (tb < t_stop1 and v1 > 0.0) else 0.0
+        else:
+            tc = min(tb, t_stop)
+            sigma = v0 * (min(t, tc0) + tc) + 0.5 * brake * (tc * tc)
+            sd = max(v0 + brake * tb, 0.0)
+            sdd = brake if (t >= tc0 and tb < t_stop and v0 > 0.0) else 0.0
         out[0, k] = t
         out[7, k] = s0 + sigma
         out[8, k] = sd
@@ -1555,6 +1584,7 @@ def emergency_stop_plan(
     ego_length: float = 5.0,
     ego_width: float = 2.0,
     cruise_time: float = 0.0,
+    cruise_accel: float = 0.0,
 ) -> Plan:
     """Maximum braking along the current lane: the safety shield's backup trajectory.
 
@@ -1567,7 +1597,9 @@ def emergency_stop_plan(
 
     With ``cruise_time > 0`` the car first keeps its speed for ``cruise_time`` s and then brakes
     (the shield's *pass, then brake* backup: clearing a crossing lane instead of stopping in
-    front of it); the current offset is held throughout.
+    front of it); the current offset is held throughout. With ``cruise_accel > 0`` that phase
+    accelerates at ``cruise_accel`` (up to ``config.v_max``) instead of keeping the speed (the
+    *accelerate through, then brake* backup).
 
     Parameters
     ----------
@@ -1586,6 +1618,9 @@ def emergency_stop_plan(
         Ego footprint, m.
     cruise_time : float, optional
         Keep-speed phase before the braking, s (``>= 0``).
+    cruise_accel : float, optional
+        Acceleration of that phase, m/s² (``>= 0``; the caller keeps it within what the car can
+        track, the acceleration limit is not checked).
 
     Returns
     -------
@@ -1595,10 +1630,14 @@ def emergency_stop_plan(
     Raises
     ------
     ValueError
-        If ``cruise_time`` is negative or not finite.
+        If ``cruise_time`` or ``cruise_accel`` is negative or not finite.
     """
     if not np.isfinite(cruise_time) or cruise_time < 0.0:
         raise ValueError(f"cruise_time must be a finite duration >= 0 s, got {cruise_time!r}")
+    if not np.isfinite(cruise_accel) or cruise_accel < 0.0:
+        raise ValueError(
+            f"cruise_accel must be a finite acceleration >= 0 m/s², got {cruise_accel!r}"
+        )
     cfg = PlannerConfig() if config is None else config
     ego = ego_frenet_state
     v0 = max(float(ego.s_dot), 0.0)
@@ -1623,6 +1662,8 @@ def emergency_stop_plan(
         d_lane,
         v0 >= 1.0 and s_end >= 10.0 and cruise_time == 0.0,
         float(cruise_time),
+        float(cruise_accel) if cruise_time > 0.0 else 0.0,
+        float(cfg.v_max),
     )
     rx, ry, rth, rk = (
         np.ascontiguousarray(z, dtype=np.float64) for z in road.reference.evaluate(rows[7])

@@ -21,7 +21,8 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    envelope while it still brakes beyond the horizon, and comes to rest where no car's envelope
    reaches it before ``rest_horizon``. The backups tried are: brake at once, then keep the speed
    for each of ``cruise_times`` and brake (clearing a crossing lane before the crossing car
-   arrives instead of stopping in front of it). Otherwise the filter tracks the last verified
+   arrives instead of stopping in front of it), then (``accelerating_backups``) accelerate for
+   each of ``cruise_times`` and brake. Otherwise the filter tracks the last verified
    backup (which starts where the last accepted step was headed), re-verified as the same
    maneuver against the new prediction; without one it brakes at the actuator limit, holding
    its lane.
@@ -97,6 +98,11 @@ _GP_DEFAULTS: dict[str, Any] = {
 }
 
 
+BACKUP_MODES: tuple[str, ...] = ("policy", "always", "never")
+"""The choices of :attr:`ShieldConfig.accelerating_backups`: on the steps with a policy
+command, on every step, on none."""
+
+
 @dataclass(frozen=True)
 class ShieldConfig:
     """Configuration of the safety filter.
@@ -157,6 +163,15 @@ class ShieldConfig:
         try the candidate that tracks the Frenet plan (and its own backup) before the last
         resort of maximum braking in lane. The full-stack agents (no policy command) are
         unaffected: their candidate already tracks the plan.
+    accelerating_backups : {"policy", "always", "never"}
+        When the *accelerate through, then brake* backups are tried (after the keep-speed
+        ones): accelerate at 90 % of the MPC's tightened ``a_max`` for each of ``cruise_times``
+        (up to the planner's ``v_max``), then brake. A policy that accelerates across a crossing
+        lane is refused when only keeping its speed is checked: the car then stops in front of
+        the crossing although it could clear it. ``"policy"`` (default) tries them on the
+        steps that have a policy command (the shield wrapper); ``"always"`` also for the
+        full-stack agents, whose candidates track the Frenet plan; ``"never"`` keeps the
+        keep-speed backups only.
     """
 
     robust: bool = True
@@ -176,6 +191,7 @@ class ShieldConfig:
     cruise_times: tuple[float, ...] = (1.0, 2.0, 3.0)
     correction_penalty: float = 0.0
     plan_rescue: bool = True
+    accelerating_backups: str = "policy"
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -218,6 +234,11 @@ class ShieldConfig:
         object.__setattr__(self, "cruise_times", cruise)
         if not np.isfinite(self.correction_penalty) or self.correction_penalty < 0:
             raise ValueError(f"correction_penalty must be >= 0, got {self.correction_penalty!r}")
+        if self.accelerating_backups not in BACKUP_MODES:
+            raise ValueError(
+                f"accelerating_backups must be one of {BACKUP_MODES}, "
+                f"got {self.accelerating_backups!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -435,6 +456,9 @@ class SafetyFilter:
         # lateral offset where the last verified backup ends (the lane the last resort brakes in)
         self._safe_lane_d: float | None = None
         self._a_brake = 0.9 * float(self.u_low[0])
+        self._a_pass = 0.9 * float(self.u_high[0])  # accelerating backups (see _update_brake)
+        self._accel_backups = False  # whether this step tries the accelerating backups
+        self._backup_cruise_accel = 0.0  # acceleration of the committed backup's first phase
         self._last_x_ref: FloatArray | None = None
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
         self._backup_obstacles: PreparedObstacles = PreparedObstacles.from_obstacles([])
@@ -641,10 +665,25 @@ class SafetyFilter:
     def _rest_window(self, x: FloatArray) -> float:
         """Latest time the rest check looks at, s: ``rest_horizon`` or when a backup stops."""
         v = max(float(x[2]), 0.0) + 1.0
+        a_c = self._reach_accel()
+        if a_c > 0.0:
+            v += a_c * max(self.config.cruise_times, default=0.0)
         return max(
             self.config.rest_horizon,
             self.dt + self.config.planner.horizon + v / -float(self._a_brake),
         )
+
+    @staticmethod
+    def _mode_on(mode: str, target: FloatArray | None) -> bool:
+        """Whether a :data:`BACKUP_MODES` option applies to this step."""
+        return mode == "always" or (mode == "policy" and target is not None)
+
+    def _reach_accel(self) -> float:
+        """Largest first-phase acceleration of a backup checked or re-verified this step, m/s²."""
+        a_c = self._backup_cruise_accel
+        if self._accel_backups:
+            a_c = max(a_c, self._a_pass)
+        return a_c
 
     def _can_reach(
         self, perception: Perception, prep: PreparedObstacles, dist: FloatArray, horizon: float
@@ -652,20 +691,34 @@ class SafetyFilter:
         """Which cars' envelopes can reach the ego's backup within ``horizon`` s, (n,) bool.
 
         A backup stays within ``v dt + v T_c + v² / (2 |a_brake|)`` (``T_c`` the longest
-        keep-speed phase; plus the footprint and a 3 m allowance for the margins) of the ego; a
+        keep-speed phase; plus the footprint and a 3 m allowance for the margins) of the ego,
+        within ``v dt + v T_c + a T_c² / 2 + (v + a T_c)² / (2 |a_brake|)`` when its first phase
+        may accelerate at ``a`` (:meth:`_reach_accel`); a
         car's envelope within its largest travel
         ``(v + e_v) horizon`` (with 20 % for the path's sideways spread) plus its footprint and
         the position error. Cars farther apart (``dist``, m) than the sum cannot meet it.
         """
         v = max(float(perception.ego[2]), 0.0) + 1.0
         cruise = max(self.config.cruise_times, default=0.0)
-        r_ego = (
-            2.0 * v * self.dt
-            + v * cruise
-            + v * v / (-2.0 * float(self._a_brake))
-            + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
-            + 3.0
-        )
+        a_c = self._reach_accel()
+        if a_c > 0.0:  # accelerating backups: travel v T + a T² / 2, braking from v + a T
+            v_b = v + a_c * cruise
+            r_ego = (
+                2.0 * v * self.dt
+                + v * cruise
+                + 0.5 * a_c * cruise * cruise
+                + v_b * v_b / (-2.0 * float(self._a_brake))
+                + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
+                + 3.0
+            )
+        else:
+            r_ego = (
+                2.0 * v * self.dt
+                + v * cruise
+                + v * v / (-2.0 * float(self._a_brake))
+                + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
+                + 3.0
+            )
         env = self._envelope
         e_p = np.sqrt(2.0) * env.position_accuracy
         travel = (prep.v + env.speed_accuracy) * horizon
@@ -721,8 +774,11 @@ class SafetyFilter:
         occ_backup: Occupancy,
         margin: float,
         cruise_time: float = 0.0,
+        cruise_accel: float = 0.0,
     ) -> tuple[bool, Plan]:
         """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
+
+        With ``cruise_accel > 0`` (m/s²) the first phase accelerates instead of keeping speed.
 
         The backup brakes at :meth:`_update_brake`'s deceleration, which the (tube) MPC can
         track; it is verified when it is collision-free over the planning horizon (the shifted
@@ -741,6 +797,7 @@ class SafetyFilter:
             ego_length=length,
             ego_width=width,
             cruise_time=cruise_time,
+            cruise_accel=cruise_accel,
         )
         ok = (
             bool(plan.feasible)
@@ -755,17 +812,23 @@ class SafetyFilter:
         """Verify a backup from the candidate's next state ``sol.xbar[1]``; commit it if found.
 
         Braking at once is tried first, then each of ``cruise_times`` (pass first, then
-        brake; the shortest keep-speed phase first). The first verified backup becomes the
-        committed one (with its braking start and final lane offset).
+        brake; the shortest keep-speed phase first), then, when this step allows them
+        (``accelerating_backups``), each of ``cruise_times`` accelerating at ``_a_pass``. The
+        first verified backup becomes the committed one (with its braking start, first-phase
+        acceleration and final lane offset).
         """
-        for cruise in (0.0, *self.config.cruise_times):
+        tries = [(0.0, 0.0), *((c, 0.0) for c in self.config.cruise_times)]
+        if self._accel_backups and self._a_pass > 0.0:
+            tries += [(c, self._a_pass) for c in self.config.cruise_times]
+        for cruise, accel in tries:
             ok, bplan = self._verify_backup(
-                perception, sol.xbar[1], occ_backup, margin, cruise_time=cruise
+                perception, sol.xbar[1], occ_backup, margin, cruise_time=cruise, cruise_accel=accel
             )
             if ok:
                 t_b = perception.time + self.dt
                 self._backup = Trajectory(t_b, self.config.planner.dt, bplan.states())
                 self._backup_brake_time = t_b + cruise
+                self._backup_cruise_accel = accel
                 self._safe_lane_d = float(bplan.d[-1])
                 return True
         return False
@@ -961,6 +1024,7 @@ class SafetyFilter:
                 invalid = True
             else:
                 target = up
+        self._accel_backups = self._mode_on(self.config.accelerating_backups, target)
 
         # 1. GP: learn from the last transition, then bound W here
         t0 = time.perf_counter()
@@ -1045,12 +1109,12 @@ class SafetyFilter:
                 )
                 if sol.status != "ok" and status == "fallback":
                     reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
-            x_ref_last = self._last_x_ref
             if status == "infeasible" and target is not None and self.config.plan_rescue:
                 # the policy's candidate is refused and the committed backup is lost: before
                 # the last resort, try the candidate that tracks the Frenet plan (its own
                 # verified backup restores the invariant, e.g. clearing a crossing lane
                 # instead of stopping in it)
+                x_ref_last = self._last_x_ref
                 alt = self._solve(mpc, x, x_ref, X_c, W, None)
                 self._add_mpc_timings(timings, alt)
                 if alt.status == "ok":
@@ -1148,12 +1212,14 @@ class SafetyFilter:
             # re-verify the remainder (the same maneuver: the rest of its keep-speed phase, then
             # the braking) against the new prediction
             j = min(1, len(states) - 1)
+            cruise = max(self._backup_brake_time - (now + t_rel[j]), 0.0)
             verified, rplan = self._verify_backup(
                 perception,
                 states[j],
                 occ_b,
                 margin,
-                cruise_time=max(self._backup_brake_time - (now + t_rel[j]), 0.0),
+                cruise_time=cruise,
+                cruise_accel=self._backup_cruise_accel if cruise > 0.0 else 0.0,
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
@@ -1175,6 +1241,7 @@ class SafetyFilter:
                 ),
             )
             self._backup_brake_time = now
+            self._backup_cruise_accel = 0.0
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
             return sol, "infeasible", "no verified backup: maximum braking in lane"
         assert backup is not None
@@ -1197,12 +1264,16 @@ class SafetyFilter:
         """Deceleration of the backups: 90 % of what the MPC can command with its tube.
 
         The robust MPC's input bound is ``U ⊖ K Z``; a backup braking harder than its tightened
-        ``a_min`` could not be tracked. The nominal filter uses 90 % of ``a_min``.
+        ``a_min`` could not be tracked. The nominal filter uses 90 % of ``a_min``. The
+        accelerating backups use 90 % of the tightened ``a_max`` in the same way.
         """
         a_min = float(self.u_low[0])
+        a_max = float(self.u_high[0])
         if self.config.robust and sol.constraints is not None:
             a_min = min(float(sol.constraints.u_lo[0]), -0.5)
+            a_max = min(float(sol.constraints.u_hi[0]), a_max)
         self._a_brake = 0.9 * a_min
+        self._a_pass = 0.9 * max(a_max, 0.0)
 
     def _braking_input(self, perception: Perception, x: FloatArray) -> FloatArray:
         """Maximum braking with a lane-holding steering law (the last resort), physical (2,).
