@@ -325,21 +325,21 @@ def test_pass_then_brake_backup_clears_a_crossing_before_the_car_arrives() -> No
 def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> None:
     """Ego at 10 m/s, full throttle, a car 15-25 m short of the crossing at 10 m/s (small
     oracle W, so that braking and accelerating backups can be tracked). Where no brake-now or
-    keep-speed backup verifies (``accelerating_backups="never"`` refuses the throttle), the
-    default filter commits an *accelerate, then brake* backup and keeps the throttle. The
-    committed backup is checked against the crossing car's own motion (sampled every 10 ms):
-    the footprints never meet. The full-stack mode (no policy command) does not use them under
-    the default ``"policy"``."""
+    keep-speed backup verifies (the default ``accelerating_backups="never"`` refuses the
+    throttle), ``"policy"`` commits an *accelerate, then brake* backup and keeps the throttle.
+    The committed backup is checked against the crossing car's own motion (sampled every
+    10 ms): the footprints never meet. The full-stack mode (no policy command) does not use
+    them under ``"policy"``."""
     full = np.array([3.0, 0.0])
     W = (0.01, 0.01, 0.02, 0.005)
     found = 0
     for ego_x in np.arange(30.0, 46.0, 2.0):
         for cross_y in np.arange(-25.0, -15.0, 2.5):
             per = _crossing_perception(float(ego_x), float(cross_y))
-            never = _filter(accelerating_backups="never", oracle_W=W).project(per, full)
+            never = _filter(oracle_W=W).project(per, full)
             if never.status == "ok":
                 continue
-            filt = _filter(oracle_W=W)
+            filt = _filter(accelerating_backups="policy", oracle_W=W)
             res = filt.project(per, full)
             if res.status != "ok":
                 continue
@@ -355,7 +355,7 @@ def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> No
                 ego = backup.sample(t)
                 rect = rectangle_corners(ego[:2], ego[3], 5.0, 2.0)
                 assert not polygons_overlap(rect, _crossing_car_footprint(float(cross_y), t))
-            full_stack = _filter(oracle_W=W)
+            full_stack = _filter(accelerating_backups="policy", oracle_W=W)
             full_stack.project(per, None)
             assert not full_stack._accel_backups and full_stack._backup_cruise_accel == 0.0
     assert found >= 2

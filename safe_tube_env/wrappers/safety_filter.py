@@ -21,8 +21,8 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    envelope while it still brakes beyond the horizon, and comes to rest where no car's envelope
    reaches it before ``rest_horizon``. The backups tried are: brake at once, then keep the speed
    for each of ``cruise_times`` and brake (clearing a crossing lane before the crossing car
-   arrives instead of stopping in front of it), then (``accelerating_backups``) accelerate for
-   each of ``cruise_times`` and brake. Otherwise the filter tracks the last verified
+   arrives instead of stopping in front of it), then (opt-in ``accelerating_backups``)
+   accelerate for each of ``cruise_times`` and brake. Otherwise the filter tracks the last verified
    backup (which starts where the last accepted step was headed), re-verified as the same
    maneuver against the new prediction; without one it brakes at the actuator limit, holding
    its lane.
@@ -168,10 +168,15 @@ class ShieldConfig:
         ones): accelerate at 90 % of the MPC's tightened ``a_max`` for each of ``cruise_times``
         (up to the planner's ``v_max``), then brake. A policy that accelerates across a crossing
         lane is refused when only keeping its speed is checked: the car then stops in front of
-        the crossing although it could clear it. ``"policy"`` (default) tries them on the
-        steps that have a policy command (the shield wrapper); ``"always"`` also for the
-        full-stack agents, whose candidates track the Frenet plan; ``"never"`` keeps the
-        keep-speed backups only.
+        the crossing although it could clear it. ``"policy"`` tries them on the steps that have
+        a policy command (the shield wrapper); ``"always"`` also for the full-stack agents,
+        whose candidates track the Frenet plan; ``"never"`` (default) keeps the keep-speed
+        backups only. Not the default because they commit the car to more passes, and a
+        committed pass whose re-verification fails (a new, noisy perception of the crossing
+        car) ends in the last resort, braking at the limit, in front of or in the crossing:
+        with ``"policy"``, 1 collision in 400 shielded evaluation episodes of the RL benchmark
+        (training seed 0) and 3 instead of 1 in the soak's 10^5 random-action steps
+        (``benchmarks/results/shield_rl_accelerating.md``, ``soak_accelerating.md``).
     """
 
     robust: bool = True
@@ -191,7 +196,7 @@ class ShieldConfig:
     cruise_times: tuple[float, ...] = (1.0, 2.0, 3.0)
     correction_penalty: float = 0.0
     plan_rescue: bool = True
-    accelerating_backups: str = "policy"
+    accelerating_backups: str = "never"
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
