@@ -127,6 +127,15 @@ class PredictionConfig:
         ``a_min <= a_max``).
     omega_max : float
         Yaw-rate bound, rad/s (default 0.5: a 10 m radius turn at 5 m/s, a lane change at speed).
+    lane_yaw_rate : float or None
+        Yaw-rate bound of a car matched to a lane, relative to the lane, rad/s (default
+        ``None``: every car has ``omega_max``). With it, the short-term yaw-rate bound of a car
+        with a lane is ``lane_yaw_rate + v_hi kappa_hi`` instead of ``omega_max``: ``v_hi`` the
+        largest speed it reaches within the short-term horizon, ``kappa_hi`` the largest
+        curvature of the path at its lateral offset (``|kappa| / (1 - |kappa| |d|)``) over the
+        stretch of its lane it can reach. A lane-following car turns with its lane, and
+        ``lane_yaw_rate`` bounds what it adds (a lane change, the lane-keeping correction).
+        Cars without a lane keep ``omega_max``.
     a_lat_max : float
         Lateral-acceleration bound ``|v omega| <= a_lat_max``, m/s² (default ``inf``: off). It is
         sound but loose (the bound uses the slowest reachable speed, while the widest lateral
@@ -153,6 +162,7 @@ class PredictionConfig:
     a_min: float = -8.0
     a_max: float = 4.0
     omega_max: float = 0.5
+    lane_yaw_rate: float | None = None
     a_lat_max: float = float("inf")
     substeps: int = 20
     splits: int = 6
@@ -179,6 +189,12 @@ class PredictionConfig:
             )
         if not np.isfinite(self.omega_max) or self.omega_max < 0.0:
             raise ValueError(f"omega_max must be finite and >= 0, got {self.omega_max!r}")
+        if self.lane_yaw_rate is not None and (
+            not np.isfinite(self.lane_yaw_rate) or self.lane_yaw_rate < 0.0
+        ):
+            raise ValueError(
+                f"lane_yaw_rate must be None or finite and >= 0, got {self.lane_yaw_rate!r}"
+            )
         if np.isnan(self.a_lat_max) or self.a_lat_max < 0.0:
             raise ValueError(f"a_lat_max must be >= 0 (inf allowed), got {self.a_lat_max!r}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
@@ -452,11 +468,13 @@ def _split_polygons_kernel(
     v_max: float,
     a_min: float,
     a_max: float,
-    omega_max: float,
+    omega: FloatArray,
     a_lat_max: float,
     out: FloatArray,
 ) -> None:
     """Fill ``out`` (K, n, splits, 4, 2) with the sound split reachable rectangles.
+
+    ``omega`` (n,) is each obstacle's yaw-rate bound, rad/s.
 
     Scalar loop of the bound of :func:`reachable_polygons`. Index ``i`` runs over sub-steps
     ``[tau_{i-1}, tau_i]``, ``tau_i = i h``. Per sub-step, the heading window of a subset
@@ -499,16 +517,16 @@ def _split_polygons_kernel(
         v_cap = max(v_max, v0_hi)
         th0_lo = th - unc[3]
         th0_hi = th + unc[3]
-        # without the lateral-acceleration bound the yaw-rate bound is omega_max for every
-        # obstacle: the spread and its cosine and sine are those of the previous obstacle
-        same_spread = o > 0 and not a_lat_max < np.inf
+        # without the lateral-acceleration bound and with the previous obstacle's yaw-rate
+        # bound, the spread and its cosine and sine are those of the previous obstacle
+        same_spread = o > 0 and not a_lat_max < np.inf and omega[o] == omega[o - 1]
         for i in range(1, n_sub + 1):
             tau = h * i
             lo_i = min(max(v0_lo + a_min * tau, 0.0), v0_lo, v_cap)
             v_lo[i] = lo_i
             v_hi[i] = max(min(v0_hi + a_max * tau, v_cap), v0_hi)
             if not same_spread:
-                w = omega_max
+                w = omega[o]
                 if lo_i > 0.0:
                     w = min(w, a_lat_max / lo_i)
                 spread[i] = spread[i - 1] + w * h
@@ -616,6 +634,7 @@ def reachable_polygons(
     n_steps: int,
     dt: float,
     config: PredictionConfig,
+    omega: ArrayLike | None = None,
 ) -> tuple[FloatArray, IntArray]:
     """Sound occupancy of the obstacle model as ``m = config.splits`` rectangles per step.
 
@@ -666,6 +685,9 @@ def reachable_polygons(
     config : PredictionConfig
         Obstacle model, uncertainty, :attr:`~PredictionConfig.splits`,
         :attr:`~PredictionConfig.frame` and :attr:`~PredictionConfig.substeps`.
+    omega : array_like, shape (n,), optional
+        Per-obstacle yaw-rate bounds, rad/s (default ``config.omega_max`` for all; see
+        :func:`lane_yaw_rate_bounds`).
 
     Returns
     -------
@@ -680,6 +702,11 @@ def reachable_polygons(
     n = states.shape[0]
     m = config.splits
     out = np.zeros((n_steps, n, m, 4, 2))
+    w = np.full(n, float(config.omega_max))
+    if omega is not None:
+        w = np.ascontiguousarray(np.broadcast_to(np.asarray(omega, dtype=float), (n,)))
+        if not np.all(np.isfinite(w)) or np.any(w < 0.0):
+            raise ValueError(f"omega must be finite yaw-rate bounds >= 0, got {omega!r}")
     if n > 0 and n_steps > 0:
         _split_polygons_kernel(
             states,
@@ -694,12 +721,52 @@ def reachable_polygons(
             float(config.v_max),
             float(config.a_min),
             float(config.a_max),
-            float(config.omega_max),
+            w,
             float(config.a_lat_max),
             out,
         )
     owner = np.repeat(np.arange(n, dtype=np.int64), m)
     return out.reshape(n_steps, n * m, 4, 2), owner
+
+
+def lane_yaw_rate_bounds(
+    obstacles: Sequence[PerceivedObstacle], horizon: float, config: PredictionConfig
+) -> FloatArray:
+    """Per-obstacle yaw-rate bounds of the short-term stage, rad/s, shape (n,).
+
+    ``config.omega_max`` for every car unless ``config.lane_yaw_rate`` is set; then a car with a
+    lane gets ``lane_yaw_rate + v_hi kappa_hi`` (see :class:`PredictionConfig`): ``v_hi =
+    min(v_cap, v0_hi + a_max T)`` its largest speed within ``T = horizon``. Its centre travels at
+    most ``r = v_hi T + e_p`` (``e_p`` the position uncertainty's diagonal), so its lateral
+    offset stays within ``|d| + r`` and, while ``kappa (|d| + r) <= 1/2``, its lane arc length
+    within ``s0 -+ (2 r + 1 m)`` (``ds_lane = ds / (1 - kappa d)``); ``kappa_hi`` is the largest
+    ``|kappa| / (1 - |kappa| (|d| + r))`` of the lane's constant-curvature pieces meeting that
+    window. A lane-following path there has yaw rate ``v kappa_path <= v_hi kappa_hi``. Where
+    the window reaches ``kappa (|d| + r) > 1/2`` the car keeps ``omega_max``.
+    """
+    obs = list(obstacles)
+    out = np.full(len(obs), float(config.omega_max))
+    if config.lane_yaw_rate is None:
+        return out
+    unc = config.state_uncertainty
+    e_p = float(np.hypot(unc[0], unc[1]))
+    for i, o in enumerate(obs):
+        lane = o.lane
+        if lane is None:
+            continue
+        v0_hi = max(float(o.state[2]) + unc[2], 0.0)
+        v_hi = min(max(config.v_max, v0_hi), v0_hi + max(config.a_max, 0.0) * horizon)
+        r = v_hi * horizon + e_p
+        s0, d0 = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
+        s0, d_abs = float(s0), abs(float(d0)) + r
+        reach = 2.0 * r + 1.0
+        meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
+        kappa = np.abs(lane._kappa[meet])
+        k_hi = float(kappa.max()) if kappa.size else 0.0
+        if k_hi * d_abs > 0.5:  # too near the centre of curvature for the bound above
+            continue
+        out[i] = float(config.lane_yaw_rate) + v_hi * k_hi / (1.0 - k_hi * d_abs)
+    return out
 
 
 # ------------------------------------------------------------------------------- long-term stage
@@ -1224,7 +1291,7 @@ def predict(
                 float(cfg.v_max),
                 float(cfg.a_min),
                 float(cfg.a_max),
-                float(cfg.omega_max),
+                lane_yaw_rate_bounds(obs, n_short * dt, cfg),
                 float(cfg.a_lat_max),
                 polygons[:n_short].reshape(n_short, n, m, 4, 2),
             )

@@ -519,3 +519,88 @@ def test_obstacle_hulls_match_qhull_on_random_points() -> None:
         assert np.all(_turns(hull) > 0.0)
         assert _hull_area(hull) == pytest.approx(ConvexHull(flat).volume, rel=1e-12)
         assert {tuple(p) for p in hull} == {tuple(p) for p in qh}
+
+
+def test_lane_yaw_rate_bounds_closed_form() -> None:
+    """Straight lane: exactly ``lane_yaw_rate``. Circular lane of radius R: ``lane_yaw_rate +
+    v_hi / (R - |d|_window)``, above the lane-following yaw rate ``v / R`` of every reachable
+    speed. No lane, or ``lane_yaw_rate=None``: ``omega_max``."""
+    from safe_tube_env.prediction import lane_yaw_rate_bounds
+
+    cfg = PredictionConfig(lane_yaw_rate=0.2)
+    straight = ReferenceLine([Segment(500.0)])
+    R = 80.0
+    ring = ReferenceLine([Segment(30.0), Segment(0.5 * np.pi * R, 1.0 / R), Segment(100.0)])
+    x, y, th, _ = ring.evaluate(60.0)
+    on_straight = PerceivedObstacle(np.array([100.0, 0.0, 10.0, 0.0]), 5.0, 2.0, straight)
+    on_ring = PerceivedObstacle(np.array([float(x), float(y), 15.0, float(th)]), 5.0, 2.0, ring)
+    free = PerceivedObstacle(np.array([0.0, 0.0, 10.0, 0.0]), 5.0, 2.0, None)
+    w = lane_yaw_rate_bounds([on_straight, on_ring, free], 0.5, cfg)
+    assert w[0] == pytest.approx(0.2)
+    v_hi = 15.0 + 0.2 + cfg.a_max * 0.5
+    r = v_hi * 0.5 + np.hypot(0.2, 0.2)  # travel of the centre; d = 0 on the lane
+    assert w[1] == pytest.approx(0.2 + v_hi / (R - r), rel=1e-6)
+    assert w[1] > 0.2 + v_hi / R
+    assert w[2] == cfg.omega_max
+    np.testing.assert_array_equal(
+        lane_yaw_rate_bounds([on_straight, on_ring], 0.5, PredictionConfig()), [0.5, 0.5]
+    )
+    with pytest.raises(ValueError, match="lane_yaw_rate"):
+        PredictionConfig(lane_yaw_rate=-0.1)
+
+
+def test_lane_relative_prediction_is_the_per_car_bound_and_sound_on_a_curve() -> None:
+    """The short-term stage of :func:`predict` with ``lane_yaw_rate`` equals
+    :func:`reachable_polygons` at each car's own ``omega_max``; the default is unchanged. Monte
+    Carlo on a curved lane (R = 120 m): cars following the lane at offset d with any speed
+    profile and any extra yaw rate within ``lane_yaw_rate`` stay inside the union of the
+    predicted rectangles of each step."""
+    from dataclasses import replace as dc_replace
+
+    from safe_tube_env.prediction import lane_yaw_rate_bounds
+
+    R = 120.0
+    ring = ReferenceLine([Segment(20.0), Segment(0.5 * np.pi * R, 1.0 / R), Segment(100.0)])
+    x, y, th, _ = ring.evaluate(40.0)
+    car = PerceivedObstacle(np.array([float(x), float(y), 16.0, float(th)]), 5.0, 2.0, ring)
+    other = PerceivedObstacle(np.array([0.0, 30.0, 5.0, 1.0]), 5.0, 2.0, None)
+    cfg = PredictionConfig(lane_yaw_rate=0.15)
+    occ = predict([car, other], horizon=0.5, dt=DT, config=cfg)
+    w = lane_yaw_rate_bounds([car, other], 0.5, cfg)
+    assert w[0] < 0.5 and w[1] == 0.5
+    for i, ob in enumerate((car, other)):
+        ref, _ = reachable_polygons(
+            ob.state[None], 5.0, 2.0, 5, DT, dc_replace(cfg, omega_max=float(w[i]))
+        )
+        np.testing.assert_allclose(occ.polygons[:, i * cfg.splits : (i + 1) * cfg.splits], ref)
+    base = predict([car, other], horizon=0.5, dt=DT)
+    np.testing.assert_array_equal(
+        base.polygons, predict([car, other], 0.5, DT, PredictionConfig(omega_max=0.5)).polygons
+    )
+    # Monte Carlo: lane following (yaw rate v kappa_path) plus a yaw rate within 0.15 rad/s
+    rng = np.random.default_rng(3)
+    n, fine = 400, 1e-3
+    unc = np.asarray(cfg.state_uncertainty)
+    x0 = car.state + unc * rng.uniform(-1.0, 1.0, size=(n, 4))
+    x0[: n // 2] = car.state + unc * (rng.integers(0, 2, size=(n // 2, 4)) * 2.0 - 1.0)
+    acc = rng.choice([cfg.a_min, cfg.a_max, 0.0], size=n)
+    extra = rng.choice([-0.15, 0.15, 0.0], size=n)
+    px, py, v, theta = (x0[:, j].copy() for j in range(4))
+    polys = occ.polygons[:, : cfg.splits]
+    for step in range(1, round(0.5 / fine) + 1):
+        s_c, d_c = ring.to_frenet(np.stack((px, py), axis=-1))
+        kappa = ring.evaluate(s_c)[3]
+        k_path = kappa / (1.0 - kappa * d_c)
+        v_new = np.clip(v + acc * fine, 0.0, None)
+        omega = 0.5 * (v + v_new) * k_path + extra
+        mid = theta + 0.5 * omega * fine
+        step_len = 0.5 * (v + v_new) * fine
+        px, py = px + step_len * np.cos(mid), py + step_len * np.sin(mid)
+        theta, v = theta + omega * fine, v_new
+        k = min(int(np.ceil(step * fine / DT - 1e-9)), 5) - 1
+        if step % 10:
+            continue
+        for q in range(n):
+            corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
+            # by convexity, a rectangle holding the 4 corners holds the footprint
+            assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)

@@ -98,6 +98,15 @@ _GP_DEFAULTS: dict[str, Any] = {
 }
 
 
+LANE_YAW_RATE = 0.25
+"""Default yaw-rate bound of a car on a lane relative to its lane, rad/s (the prediction's
+``lane_yaw_rate`` when ``ShieldConfig.prediction`` is ``None``). The env's traffic follows its
+lanes and does not change them: its largest true yaw rate, 0.28 rad/s (measured over 150 random
+and 60 paper episodes), is the lane's own (18 m/s on a 60 m radius). 0.25 rad/s on top admits a
+lane change with a lateral acceleration up to 0.25 v (2.5 m/s² at 10 m/s: a 4 m change in about
+3 s, with a quintic profile); a sharper cut-in is outside the model, as it is for the long-term
+envelope of the backup check, which holds each car in its lane."""
+
 BACKUP_MODES: tuple[str, ...] = ("policy", "always", "never")
 """The choices of :attr:`ShieldConfig.accelerating_backups`: on the steps with a policy
 command, on every step, on none."""
@@ -121,7 +130,8 @@ class ShieldConfig:
     planner : PlannerConfig
         Frenet planner parameters.
     prediction : PredictionConfig or None
-        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``.
+        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``
+        and ``lane_yaw_rate =`` :data:`LANE_YAW_RATE`.
     gp : GPConfig
         Disturbance GP parameters.
     iris : IrisOptions
@@ -418,7 +428,9 @@ class SafetyFilter:
         self.prediction_config = (
             config.prediction
             if config.prediction is not None
-            else PredictionConfig(state_uncertainty=config.sensor_accuracy)
+            else PredictionConfig(
+                state_uncertainty=config.sensor_accuracy, lane_yaw_rate=LANE_YAW_RATE
+            )
         )
         # plans the car can follow: the planner's acceleration limits clamped to 90 % of the
         # actuator box (the planner's defaults allow -8..4 m/s²)
