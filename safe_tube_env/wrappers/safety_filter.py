@@ -1117,7 +1117,7 @@ class SafetyFilter:
             ok = sol.status == "ok" and self._adopt_backup(perception, sol, occ_b, margin)
             if not ok:
                 chosen, status, reason = self._track_backup(
-                    perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol
+                    perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol, occ
                 )
                 if sol.status != "ok" and status == "fallback":
                     reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
@@ -1208,12 +1208,16 @@ class SafetyFilter:
         occ_b: Occupancy,
         margin: float,
         candidate: MPCSolution,
+        occ: Occupancy | None = None,
     ) -> tuple[MPCSolution, str, str]:
         """Refuse the candidate and track the committed backup (re-verified), or brake.
 
         Without a verified backup the last resort of the issue applies: maximum braking with
         the lane-holding steering law (:meth:`_braking_input`), not the tracking of a gentler
-        braking plan.
+        braking plan. One exception (:meth:`_continue_pass`): when the lost backup was still
+        in its pass phase (keep speed or accelerate, then brake), braking at once collides
+        with the predicted occupancy ``occ`` and continuing the pass does not, the pass is
+        continued (unverified, status ``infeasible``).
         """
         now = perception.time
         backup = self._backup
@@ -1235,6 +1239,17 @@ class SafetyFilter:
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
+        if not verified and occ is not None:
+            kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
+            if kept is not None:
+                return (
+                    kept,
+                    "infeasible",
+                    (
+                        "no verified backup: continuing the committed pass (braking now would stop "
+                        "in the predicted path)"
+                    ),
+                )
         if not verified:
             # the car brakes at the actuator limit; the same braking from the current perceived
             # state is kept as the backup that is re-verified next step (a gentler plan would
@@ -1271,6 +1286,70 @@ class SafetyFilter:
         if not verified:
             return sol, "infeasible", "backup not trackable: maximum braking in lane"
         return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
+
+    def _continue_pass(
+        self,
+        perception: Perception,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        x_nom: FloatArray,
+        X_c: HPolytope,
+        W: DisturbanceBound,
+        occ: Occupancy,
+        margin: float,
+    ) -> MPCSolution | None:
+        """The last resort's choice between braking now and continuing a lost pass.
+
+        A committed *pass, then brake* backup that no longer verifies (a new perception of the
+        crossing car, say) leaves the car in front of or inside a crossing lane: braking at the
+        actuator limit there stops it in the crossing car's path (the soak's collisions of this
+        kind). Both maneuvers are planned from the perceived state ``x`` and checked against the
+        planning occupancy ``occ`` (the sound short-term sets, then the likely long-term
+        future), with the backup check's footprint margins: if braking now meets it and the
+        rest of the pass (its remaining keep-speed or accelerating phase, then braking) does
+        not, the pass is tracked by the MPC and committed as the backup. ``None`` otherwise
+        (or if the MPC cannot track it).
+        """
+        now = perception.time
+        cruise = self._backup_brake_time - now
+        if self._backup is None or cruise <= 0.0:
+            return None
+        cruise = min(cruise, max(self.config.planner.terminal_times))
+        frenet = self._frenet(perception, x)
+        v = max(float(x[2]), 0.0)
+        cfg_hard = self._braking_config(float(self.u_low[0]))
+        length = perception.ego_length + 2.0 * margin + v * cfg_hard.dt
+        width = perception.ego_width + 2.0 * margin
+        brake = emergency_stop_plan(
+            frenet, perception.road, cfg_hard, occupancy=occ, ego_length=length, ego_width=width
+        )
+        if brake.feasible:
+            return None
+        cont = emergency_stop_plan(
+            frenet,
+            perception.road,
+            self._braking_config(self._a_brake),
+            occupancy=occ,
+            ego_length=length,
+            ego_width=width,
+            cruise_time=cruise,
+            cruise_accel=self._backup_cruise_accel,
+        )
+        if not cont.feasible:
+            return None
+        states = cont.states()
+        t_rel = self.config.planner.dt * np.arange(len(states))
+        sol = self._solve(mpc, x, self._reference(t_rel, states, x_nom), X_c, W, None)
+        if sol.status != "ok":
+            return None
+        self._backup = Trajectory(
+            now + self.dt,
+            self.config.planner.dt,
+            Trajectory(now, self.config.planner.dt, states).sample(
+                now + self.dt + self.config.planner.dt * np.arange(len(states))
+            ),
+        )
+        return replace(sol, status="infeasible")
 
     def _update_brake(self, sol: MPCSolution) -> None:
         """Deceleration of the backups: 90 % of what the MPC can command with its tube.
