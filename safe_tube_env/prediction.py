@@ -757,8 +757,8 @@ def lane_yaw_rate_bounds(
         v0_hi = max(float(o.state[2]) + unc[2], 0.0)
         v_hi = min(max(config.v_max, v0_hi), v0_hi + max(config.a_max, 0.0) * horizon)
         r = v_hi * horizon + e_p
-        s0, d0 = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
-        s0, d_abs = float(s0), abs(float(d0)) + r
+        s_arr, d_arr = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
+        s0, d_abs = float(s_arr), abs(float(d_arr)) + r
         reach = 2.0 * r + 1.0
         meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
         kappa = np.abs(lane._kappa[meet])

@@ -1338,7 +1338,7 @@ class SafetyFilter:
         if not cont.feasible:
             return None
         states = cont.states()
-        t_rel = self.config.planner.dt * np.arange(len(states))
+        t_rel = self.config.planner.dt * np.arange(len(states), dtype=np.float64)
         sol = self._solve(mpc, x, self._reference(t_rel, states, x_nom), X_c, W, None)
         if sol.status != "ok":
             return None
