@@ -98,6 +98,15 @@ _GP_DEFAULTS: dict[str, Any] = {
 }
 
 
+LANE_YAW_RATE = 0.25
+"""Default yaw-rate bound of a car on a lane relative to its lane, rad/s (the prediction's
+``lane_yaw_rate`` when ``ShieldConfig.prediction`` is ``None``). The env's traffic follows its
+lanes and does not change them: its largest true yaw rate, 0.28 rad/s (measured over 150 random
+and 60 paper episodes), is the lane's own (18 m/s on a 60 m radius). 0.25 rad/s on top admits a
+lane change with a lateral acceleration up to 0.25 v (2.5 m/s² at 10 m/s: a 4 m change in about
+3 s, with a quintic profile); a sharper cut-in is outside the model, as it is for the long-term
+envelope of the backup check, which holds each car in its lane."""
+
 BACKUP_MODES: tuple[str, ...] = ("policy", "always", "never")
 """The choices of :attr:`ShieldConfig.accelerating_backups`: on the steps with a policy
 command, on every step, on none."""
@@ -121,7 +130,8 @@ class ShieldConfig:
     planner : PlannerConfig
         Frenet planner parameters.
     prediction : PredictionConfig or None
-        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``.
+        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``
+        and ``lane_yaw_rate =`` :data:`LANE_YAW_RATE`.
     gp : GPConfig
         Disturbance GP parameters.
     iris : IrisOptions
@@ -423,7 +433,9 @@ class SafetyFilter:
         self.prediction_config = (
             config.prediction
             if config.prediction is not None
-            else PredictionConfig(state_uncertainty=config.sensor_accuracy)
+            else PredictionConfig(
+                state_uncertainty=config.sensor_accuracy, lane_yaw_rate=LANE_YAW_RATE
+            )
         )
         # plans the car can follow: the planner's acceleration limits clamped to 90 % of the
         # actuator box (the planner's defaults allow -8..4 m/s²)
@@ -698,32 +710,22 @@ class SafetyFilter:
         A backup stays within ``v dt + v T_c + v² / (2 |a_brake|)`` (``T_c`` the longest
         keep-speed phase; plus the footprint and a 3 m allowance for the margins) of the ego,
         within ``v dt + v T_c + a T_c² / 2 + (v + a T_c)² / (2 |a_brake|)`` when its first phase
-        may accelerate at ``a`` (:meth:`_reach_accel`); a
-        car's envelope within its largest travel
+        may accelerate at ``a`` (:meth:`_reach_accel`); a car's envelope within its largest travel
         ``(v + e_v) horizon`` (with 20 % for the path's sideways spread) plus its footprint and
         the position error. Cars farther apart (``dist``, m) than the sum cannot meet it.
         """
         v = max(float(perception.ego[2]), 0.0) + 1.0
         cruise = max(self.config.cruise_times, default=0.0)
-        a_c = self._reach_accel()
-        if a_c > 0.0:  # accelerating backups: travel v T + a T² / 2, braking from v + a T
-            v_b = v + a_c * cruise
-            r_ego = (
-                2.0 * v * self.dt
-                + v * cruise
-                + 0.5 * a_c * cruise * cruise
-                + v_b * v_b / (-2.0 * float(self._a_brake))
-                + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
-                + 3.0
-            )
-        else:
-            r_ego = (
-                2.0 * v * self.dt
-                + v * cruise
-                + v * v / (-2.0 * float(self._a_brake))
-                + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
-                + 3.0
-            )
+        a_c = self._reach_accel()  # 0 without accelerating backups: v_b = v exactly
+        v_b = v + a_c * cruise
+        r_ego = (
+            2.0 * v * self.dt
+            + v * cruise
+            + 0.5 * a_c * cruise * cruise
+            + v_b * v_b / (-2.0 * float(self._a_brake))
+            + 0.5 * float(np.hypot(perception.ego_length, perception.ego_width))
+            + 3.0
+        )
         env = self._envelope
         e_p = np.sqrt(2.0) * env.position_accuracy
         travel = (prep.v + env.speed_accuracy) * horizon
@@ -1110,7 +1112,7 @@ class SafetyFilter:
             ok = sol.status == "ok" and self._adopt_backup(perception, sol, occ_b, margin)
             if not ok:
                 chosen, status, reason = self._track_backup(
-                    perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol
+                    perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol, occ
                 )
                 if sol.status != "ok" and status == "fallback":
                     reason = f"candidate not solved (mpc: {sol.status}); tracking the backup"
@@ -1201,12 +1203,16 @@ class SafetyFilter:
         occ_b: Occupancy,
         margin: float,
         candidate: MPCSolution,
+        occ: Occupancy | None = None,
     ) -> tuple[MPCSolution, str, str]:
         """Refuse the candidate and track the committed backup (re-verified), or brake.
 
         Without a verified backup the last resort of the issue applies: maximum braking with
         the lane-holding steering law (:meth:`_braking_input`), not the tracking of a gentler
-        braking plan.
+        braking plan. One exception (:meth:`_continue_pass`): when braking at the limit
+        collides with the predicted occupancy ``occ`` and continuing the lost backup's maneuver
+        (the rest of its pass phase, then its braking) does not, the maneuver is continued
+        (unverified, status ``infeasible``).
         """
         now = perception.time
         backup = self._backup
@@ -1228,6 +1234,17 @@ class SafetyFilter:
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
+        if not verified and occ is not None:
+            kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
+            if kept is not None:
+                return (
+                    kept,
+                    "infeasible",
+                    (
+                        "no verified backup: continuing the committed maneuver (braking at the "
+                        "limit would stop in the predicted path)"
+                    ),
+                )
         if not verified:
             # the car brakes at the actuator limit; the same braking from the current perceived
             # state is kept as the backup that is re-verified next step (a gentler plan would
@@ -1264,6 +1281,73 @@ class SafetyFilter:
         if not verified:
             return sol, "infeasible", "backup not trackable: maximum braking in lane"
         return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
+
+    def _continue_pass(
+        self,
+        perception: Perception,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        x_nom: FloatArray,
+        X_c: HPolytope,
+        W: DisturbanceBound,
+        occ: Occupancy,
+        margin: float,
+    ) -> MPCSolution | None:
+        """The last resort's choice between braking at the limit and continuing a lost backup.
+
+        A committed backup that no longer verifies (a new perception of the crossing car, say)
+        can leave the car in front of or inside a crossing lane: braking at the actuator limit
+        there stops it in the crossing car's path (the soak's collisions of this kind), while
+        its committed maneuver would carry it across first. Both are planned from the perceived
+        state ``x`` and checked against the planning occupancy ``occ`` (the sound short-term
+        sets, then the likely long-term future), with the backup check's footprint margins: if
+        braking at the limit meets it and the rest of the committed backup does not (its
+        remaining keep-speed or accelerating phase, then braking at the backup's rate; only the
+        braking once the pass phase is over), that maneuver is tracked by the MPC and committed
+        as the backup. ``None`` otherwise (or if the MPC cannot track it).
+        """
+        now = perception.time
+        if self._backup is None:
+            return None
+        # the rest of the pass phase (0 in its braking phase: braking at the backup's rate);
+        # absolute times differ from step sums by rounding, so a few ns count as none
+        cruise = self._backup_brake_time - now
+        cruise = 0.0 if cruise < 1e-9 else min(cruise, max(self.config.planner.terminal_times))
+        frenet = self._frenet(perception, x)
+        v = max(float(x[2]), 0.0)
+        cfg_hard = self._braking_config(float(self.u_low[0]))
+        length = perception.ego_length + 2.0 * margin + v * cfg_hard.dt
+        width = perception.ego_width + 2.0 * margin
+        brake = emergency_stop_plan(
+            frenet, perception.road, cfg_hard, occupancy=occ, ego_length=length, ego_width=width
+        )
+        if brake.feasible:
+            return None
+        cont = emergency_stop_plan(
+            frenet,
+            perception.road,
+            self._braking_config(self._a_brake),
+            occupancy=occ,
+            ego_length=length,
+            ego_width=width,
+            cruise_time=cruise,
+            cruise_accel=self._backup_cruise_accel,
+        )
+        if not cont.feasible:
+            return None
+        states = cont.states()
+        t_rel = self.config.planner.dt * np.arange(len(states), dtype=np.float64)
+        sol = self._solve(mpc, x, self._reference(t_rel, states, x_nom), X_c, W, None)
+        if sol.status != "ok":
+            return None
+        self._backup = Trajectory(
+            now + self.dt,
+            self.config.planner.dt,
+            Trajectory(now, self.config.planner.dt, states).sample(
+                now + self.dt + self.config.planner.dt * np.arange(len(states))
+            ),
+        )
+        return replace(sol, status="infeasible")
 
     def _update_brake(self, sol: MPCSolution) -> None:
         """Deceleration of the backups: 90 % of what the MPC can command with its tube.
