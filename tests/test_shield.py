@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import pickle
 from typing import Any, cast
 
@@ -359,6 +360,79 @@ def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> No
             full_stack.project(per, None)
             assert not full_stack._accel_backups and full_stack._backup_cruise_accel == 0.0
     assert found >= 2
+
+
+def _braking_footprints(ego: np.ndarray, t0: float, a: float) -> list[tuple[float, np.ndarray]]:
+    """The ego's footprint every 10 ms for 8 s while it brakes straight at ``a`` m/s² from
+    ``ego`` (then stands)."""
+    v0, out = float(ego[2]), []
+    for tau in np.arange(0.0, 8.0, 0.01):
+        tt = min(float(tau), v0 / -a)
+        x = float(ego[0]) + v0 * tt + 0.5 * a * tt * tt
+        out.append((t0 + float(tau), rectangle_corners(np.array([x, 0.0]), 0.0, 5.0, 2.0)))
+    return out
+
+
+def test_lost_pass_is_continued_where_braking_at_the_limit_stops_in_the_path() -> None:
+    """Ego at 44 m, 6 m/s, 5 m before a crossing lane at x = 50 m, the crossing car far away
+    (y = -50 m): braking now would come to rest in the crossing lane, so the filter commits a
+    keep-speed-then-brake pass. One step later the car is perceived nearer (a new
+    perception), so that the pass no longer verifies. The last resort's choice
+    (``_continue_pass``, against the planning occupancy of the new perception) is checked
+    against the car's own motion (10 m/s along its lane, sampled every 10 ms) over a sweep of
+    its new position: wherever the pass is continued, braking at the actuator limit would be
+    hit by the car and the continued pass (the new committed backup, still keeping speed)
+    never is. From 38 m, where braking at the limit stops 5 m short of the lane, it is never
+    continued."""
+    full = np.array([3.0, 0.0])
+    road = _crossing_perception(0.0, -50.0).road
+    filt = _filter()
+    start = Perception(
+        np.array([44.0, 0.0, 6.0, 0.0]),
+        _crossing_perception(0.0, -50.0).obstacles,
+        road,
+        0.0,
+        reference_speed=15.0,
+    )
+    first = filt.project(start, full)
+    assert first.status == "ok" and filt._backup_brake_time > 0.5  # a pass is committed
+    dt = filt.dt
+    ego = np.array([44.0 + 6.0 * dt, 0.0, 6.0 + first.u[0] * dt, 0.0])
+    small = np.array([0.01, 0.01, 0.02, 0.005])
+    W = DisturbanceBound(-small, small)
+    X_c = HPolytope.from_box(ego[:2] - 60.0, ego[:2] + 60.0)  # no IRIS limit: the pass alone
+    cfg = filt.planner_config
+    continued = 0
+    for ego_x in (44.0, 38.0):  # from 38 m braking at the limit stops 5 m short of the lane
+        x0 = np.array([ego_x + 6.0 * dt, 0.0, ego[2], 0.0])
+        for y_car in np.arange(-36.0, -8.0, 2.0):
+            obstacles = _crossing_perception(0.0, float(y_car)).obstacles
+            per = Perception(x0, obstacles, road, dt, reference_speed=15.0)
+
+            def car_at(t: float, y0: float = float(y_car)) -> np.ndarray:
+                centre = np.array([50.0, y0 + 10.0 * (t - dt)])
+                return rectangle_corners(centre, np.pi / 2, 5.0, 2.0)
+
+            limit_hit = any(
+                polygons_overlap(rect, car_at(t)) for t, rect in _braking_footprints(x0, dt, -6.0)
+            )
+            assert limit_hit == (ego_x == 44.0)
+            g = copy.deepcopy(filt)
+            mpc, _, _ = g._lazy()
+            occ = predict(per.obstacles, cfg.horizon, cfg.dt, g.prediction_config)
+            kept = g._continue_pass(per, mpc, x0, x0, X_c, W, occ, 0.3)
+            if kept is None:
+                continue
+            continued += 1
+            assert limit_hit  # the last resort's braking would have been hit
+            assert kept.status == "infeasible" and kept.u[0] > -6.0
+            backup = g._backup
+            assert backup is not None and backup.t0 == pytest.approx(2.0 * dt)
+            assert np.all(np.abs(np.diff(backup.states[:5, 2])) < 1e-9)  # still keeping speed
+            for t in np.arange(backup.t0, backup.t_end, 0.01):
+                x = backup.sample(t)
+                assert not polygons_overlap(rectangle_corners(x[:2], x[3], 5.0, 2.0), car_at(t))
+    assert continued >= 3
 
 
 def test_accelerating_backups_mode_is_validated() -> None:
