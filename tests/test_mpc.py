@@ -363,6 +363,7 @@ def test_inputs_from_states_inverts_the_model() -> None:
         ({"solver": "gurobi"}, "solver"),
         ({"theta_max": 4.0}, "theta_max"),
         ({"perception_error": (-0.1, 0.0)}, "perception"),
+        ({"recovery_speed": -1.0}, "recovery_speed"),
     ],
 )
 def test_config_validation(kwargs: dict, match: str) -> None:
@@ -629,3 +630,52 @@ def test_compiled_footprint_and_rounding_match_the_numpy_definitions() -> None:
         k = np.ceil(v / q) if up else np.floor(v / q)
         np.testing.assert_array_equal(codes, k.astype(np.int64))
         np.testing.assert_array_equal(vals, k.astype(np.int64) * q)
+
+
+def test_recovery_speed_relaxes_only_the_violated_face_and_never_deepens_it() -> None:
+    """A car at rest 0.6 m left of the line ``y = -2`` (a road edge): with the footprint's
+    heading range, the tube and the perception box, its tightened constraint on that face is
+    violated from the start, so the tube QP has no solution. With ``recovery_speed = 1`` the
+    face is relaxed by exactly the violation of the standing nominal position (the tube centre
+    offset, from :func:`tighten_constraints`); a creeping plan is solved, no nominal position
+    violates the face more than the start, and the other faces keep their tightened bounds.
+    Above the recovery speed the solution equals the one without the option."""
+    base = dict(perception_error=(0.2, 0.2), perception_heading_error=0.1)
+    base.update(nominal_heading_error=0.05, v_floor=8.0)  # the shield's settings
+    w = np.array([0.01, 0.01, 0.01, 0.003])
+    W = (-w, w)
+    X = HPolytope(
+        np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]]),
+        np.array([2.0, 6.0, 60.0, 10.0]),
+    )
+    x = np.array([0.0, -0.6, 0.0, 0.0])
+    t = np.arange(N + 1) * DT
+    xr = np.column_stack([0.5 * 0.4 * t**2, -0.6 + 0.01 * t, 0.4 * t, np.full(N + 1, 0.02)])
+    ur = inputs_from_states(xr, DT, CFG.wheelbase)
+    plain = TubeMPC(MPCConfig(**base)).solve(x, xr, ur, X, W)
+    assert plain.status != "ok"
+    mpc = TubeMPC(MPCConfig(recovery_speed=1.0, **base))
+    sol = mpc.solve(x, xr, ur, X, W)
+    assert sol.status == "ok" and sol.constraints is not None
+    ts = mpc.tube(float(xr[0, 2]), float(xr[0, 3]), W)
+    steps = np.arange(N + 1)
+    tc = tighten_constraints(
+        X.A, X.b, ts.Z_local, xr[:, 3], mpc.config, np.zeros(2), np.zeros(2), steps
+    )
+    c = ts.Z_local.center
+    p0 = x[:2] - heading_frame(float(xr[0, 3]))[:2, :2].T @ c[:2]
+    viol0 = (X.A @ p0)[None, :] - tc.b_tight
+    delta = np.maximum(viol0.max(axis=0), 0.0)
+    assert delta[0] > 0.05 and np.all(delta[1:] == 0.0)  # only the edge face is violated
+    np.testing.assert_allclose(sol.constraints.b, X.b + delta + 1e-6 * (delta > 0), atol=1e-12)
+    deep = sol.xbar[:, :2] @ X.A.T - tc.b_tight  # tightened violation of each nominal position
+    assert np.all(deep[:, 0] <= delta[0] + 1e-6)
+    assert np.all(deep[:, 1:] <= 1e-7)
+    # at speed the option changes nothing (fresh controllers: no previous plan to fall back on)
+    for y in (-0.6, 0.0):
+        xs, urs = straight(3.0)
+        xs[:, 1] = y
+        a = TubeMPC(MPCConfig(**base)).solve(xs[0], xs, urs, X, W)
+        b = TubeMPC(MPCConfig(recovery_speed=1.0, **base)).solve(xs[0], xs, urs, X, W)
+        assert a.status == b.status == ("infeasible" if y < 0.0 else "ok")
+        np.testing.assert_array_equal(a.u, b.u)

@@ -195,6 +195,16 @@ class MPCConfig:
         inflated for the heading quantum); ``"heading"`` boxes are already on
         ``[longitudinal, lateral, v, theta]`` in the reference heading frame (DESIGN §5), which
         keeps the asymmetry of the residual (small along the path, larger across it).
+    recovery_speed : float, default 0.0
+        Below this perceived speed (m/s, ``>= 0``; ``0`` disables it) a face ``H_j p <= b_j`` of
+        ``X_c`` that the current state already violates, after the tightening (the nominal
+        position ``x - c_Z`` against ``b_tight[k, j]`` of any constrained step), is relaxed by
+        that violation: the plan may not increase it, but it is not infeasible from the start.
+        A car that came to rest where the footprint's margins (its heading uncertainty, say)
+        reach over the road edge could otherwise never move again: every plan from there is
+        infeasible, and braking at rest does nothing. Not in the paper (a liveness measure; the
+        constraint keeps the violation from growing, so the true footprint stays within the
+        relaxed face, no farther out than it already may be).
     fallback_heading_gain, fallback_lateral_gain : float, default 1.0, 0.3
         Gains of the braking lane-holding law ``delta = k_theta (theta_ref - theta) -
         atan(k_y e_lat / max(v, 1))`` (rad/rad, 1/s).
@@ -232,6 +242,7 @@ class MPCConfig:
     fallback_heading_gain: float = 1.0
     fallback_lateral_gain: float = 0.3
     W_frame: Literal["global", "heading"] = "global"
+    recovery_speed: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -259,6 +270,7 @@ class MPCConfig:
             "target_tracking_scale",
             "fallback_heading_gain",
             "fallback_lateral_gain",
+            "recovery_speed",
         ):
             _nonnegative(name, float(getattr(self, name)))
         if len(self.Q) != 4 or any(not np.isfinite(q) or q < 0 for q in self.Q):
@@ -1426,6 +1438,8 @@ class _LTVMPC:
         except ValueError:
             ts = self.tube(xr[0, 2], xr[0, 3], None)
             return self._fallback(x0, xr, ts, {"z_s": time.perf_counter() - t0}, None)
+        if float(x0[2]) < cfg.recovery_speed:
+            X_c = self._recovery_region(x0, xr, X_c, ts)
         t1 = time.perf_counter()
         timings = {"z_s": t1 - t0}
         cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets)
@@ -1439,6 +1453,31 @@ class _LTVMPC:
         return self._extract(res.x, x0, xr, ur, ts, timings, cons)
 
     # ------------------------------------------------------------------ internals
+    def _recovery_region(
+        self, x0: FloatArray, xr: FloatArray, X_c: HPolytope, ts: TubeSet
+    ) -> HPolytope:
+        """``X_c`` with the faces the current state violates relaxed (``recovery_speed``).
+
+        The violation of face ``j`` is ``max_k H_j (p - R_0 c_Z) - b_tight[k, j]`` over the
+        constrained steps ``k``, with ``p`` the perceived position and ``R_0 c_Z`` the tube
+        centre (global frame): the amount by which standing still violates the tightened
+        constraint. Faces with no violation are unchanged (the region is ``X_c`` itself if
+        none is violated).
+        """
+        N = self.config.horizon
+        steps = np.arange(0 if self.robust else 1, N + 1)
+        zero = np.zeros(_N_U)
+        tc = tighten_constraints(X_c.A, X_c.b, ts.Z_local, xr[:, 3], self.config, zero, zero, steps)
+        th = float(xr[0, 3])
+        cz = np.asarray(ts.Z_local.center, dtype=float)
+        c, s = math.cos(th), math.sin(th)
+        p = x0[:2] - np.array([c * cz[0] - s * cz[1], s * cz[0] + c * cz[1]])
+        viol = (X_c.A @ p)[None, :] - tc.b_tight[steps]
+        delta = np.maximum(viol.max(axis=0), 0.0)
+        if not np.any(delta > 0.0):
+            return X_c
+        return HPolytope(X_c.A, X_c.b + delta + 1e-6 * (delta > 0.0))
+
     def _tube_kernel_data(self, ts: TubeSet) -> _KernelData:
         """Constants of the compiled assembly for ``ts`` (computed once per cached tube)."""
         kd = self._kernel_data.get(id(ts))

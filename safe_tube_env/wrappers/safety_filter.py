@@ -426,6 +426,7 @@ class SafetyFilter:
                 speed_quantum=1.0,
                 v_floor=8.0,
                 nominal_heading_error=0.05,
+                recovery_speed=1.0,
             )
         else:
             mpc_cfg = config.mpc
