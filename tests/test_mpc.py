@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -640,7 +641,7 @@ def test_recovery_speed_relaxes_only_the_violated_face_and_never_deepens_it() ->
     offset, from :func:`tighten_constraints`); a creeping plan is solved, no nominal position
     violates the face more than the start, and the other faces keep their tightened bounds.
     Above the recovery speed the solution equals the one without the option."""
-    base = dict(perception_error=(0.2, 0.2), perception_heading_error=0.1)
+    base: dict[str, Any] = dict(perception_error=(0.2, 0.2), perception_heading_error=0.1)
     base.update(nominal_heading_error=0.05, v_floor=8.0)  # the shield's settings
     w = np.array([0.01, 0.01, 0.01, 0.003])
     W = (-w, w)

@@ -13,7 +13,7 @@ import pytest
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
 from safe_tube_env.backup_envelope import envelope_polygons
-from safe_tube_env.control.mpc import error_in_tube
+from safe_tube_env.control.mpc import TubeMPC, error_in_tube
 from safe_tube_env.envs.safe_tube_env import SafeTubeEnv
 from safe_tube_env.geometry import HPolytope
 from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
@@ -521,7 +521,11 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
     unbiased W). From a reference that starts at the perceived heading the footprint sweep of
     the tube's heading range swings the rear corners off the road and the QP is infeasible on
     the IRIS region (the car would stand there for good); the reference starts at the heading
-    consistent with the tube that is nearest the road's, and the same QP is solved."""
+    consistent with the tube that is nearest the road's, and the same QP is solved. (Checked
+    with ``recovery_speed = 0``; with the shield's default the perceived start is solved too:
+    the recovery relaxes the violated road-edge face by its violation.)"""
+    from dataclasses import replace as dc_replace
+
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
     x = np.array([20.0, -1.25, 0.0, 0.08])
     per = Perception(x, (), road, 0.0, reference_speed=15.0)
@@ -529,6 +533,9 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
         np.array([-0.005, -0.012, -0.011, -0.005]), np.array([0.008, 0.008, 0.021, 0.0064])
     )
     filt = _filter()
+    assert filt.mpc_config.recovery_speed == 1.0
+    recovering = TubeMPC(filt.mpc_config)
+    filt.mpc_config = dc_replace(filt.mpc_config, recovery_speed=0.0)
     mpc, planner, _ = filt._lazy()
     Z = mpc.tube(0.0, 0.08, W).Z_local
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
@@ -545,6 +552,8 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
         required = np.concatenate((x_ref[1:4, :2], filt._footprint_points(per, mpc, x_ref, W)))
         X_c, _ = filt._iris_region(per, occ, required)
         status[name] = filt._solve(mpc, x, x_ref, X_c, W, np.array([2.0, 0.0])).status
+        if name == "perceived":
+            assert filt._solve(recovering, x, x_ref, X_c, W, np.array([2.0, 0.0])).status == "ok"
     assert status == {"perceived": "infeasible", "toward the road": "ok"}
 
 
