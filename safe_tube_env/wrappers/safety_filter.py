@@ -25,7 +25,8 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    accelerate for each of ``cruise_times`` and brake. Otherwise the filter tracks the last verified
    backup (which starts where the last accepted step was headed), re-verified as the same
    maneuver against the new prediction; without one it brakes at the actuator limit, holding
-   its lane.
+   its lane, unless that braking would stop in the predicted path and continuing the lost
+   backup's maneuver would not (then the maneuver is continued, unverified).
 
 The plan and the MPC reference start at the heading nearest the road's among those consistent
 with the tube (:meth:`SafetyFilter._nominal_heading_state`; the perceived heading when the W is
