@@ -1257,13 +1257,7 @@ class SafetyFilter:
                 self._braking_config(float(self.u_low[0])),
             )
             states = fresh.states()
-            self._backup = Trajectory(
-                now + self.dt,
-                self.config.planner.dt,
-                Trajectory(now, self.config.planner.dt, states).sample(
-                    now + self.dt + self.config.planner.dt * np.arange(len(states))
-                ),
-            )
+            self._backup = self._shifted(now, states)
             self._backup_brake_time = now
             self._backup_cruise_accel = 0.0
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
@@ -1283,6 +1277,16 @@ class SafetyFilter:
         if not verified:
             return sol, "infeasible", "backup not trackable: maximum braking in lane"
         return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
+
+    def _shifted(self, now: float, states: FloatArray) -> Trajectory:
+        """A plan of ``states`` (planner steps from ``now``) as a backup starting at ``now + dt``.
+
+        The states are resampled one control step later, so the backup starts where the car is
+        headed after this step (the same number of samples).
+        """
+        dt_p = self.config.planner.dt
+        t = now + self.dt + dt_p * np.arange(len(states))
+        return Trajectory(now + self.dt, dt_p, Trajectory(now, dt_p, states).sample(t))
 
     def _continue_pass(
         self,
@@ -1342,13 +1346,7 @@ class SafetyFilter:
         sol = self._solve(mpc, x, self._reference(t_rel, states, x_nom), X_c, W, None)
         if sol.status != "ok":
             return None
-        self._backup = Trajectory(
-            now + self.dt,
-            self.config.planner.dt,
-            Trajectory(now, self.config.planner.dt, states).sample(
-                now + self.dt + self.config.planner.dt * np.arange(len(states))
-            ),
-        )
+        self._backup = self._shifted(now, states)
         return replace(sol, status="infeasible")
 
     def _update_brake(self, sol: MPCSolution) -> None:
