@@ -39,7 +39,8 @@ from numpy.typing import NDArray
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.evaluation import code_fingerprint
-from safe_tube_env.wrappers import TubeMPCShield
+from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
+from safe_tube_env.wrappers.safety_filter import BACKUP_MODES
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
@@ -70,15 +71,23 @@ def run(
     noise: str,
     use_tracemalloc: bool,
     progress: bool = True,
+    accelerating_backups: str = ShieldConfig().accelerating_backups,
 ) -> dict[str, Any]:
-    """Run the soak loop and return its record (samples, counts, timings, exceptions)."""
+    """Run the soak loop and return its record (samples, counts, timings, exceptions).
+
+    ``accelerating_backups`` is :attr:`ShieldConfig.accelerating_backups` (one of
+    :data:`~safe_tube_env.wrappers.safety_filter.BACKUP_MODES`).
+    """
     import tracemalloc
 
     from tqdm import tqdm
 
     if use_tracemalloc:
         tracemalloc.start()
-    env = TubeMPCShield(gym.make("SafeTube-Random-v0", noise=noise))
+    env = TubeMPCShield(
+        gym.make("SafeTube-Random-v0", noise=noise),
+        config=ShieldConfig(accelerating_backups=accelerating_backups),
+    )
     rng = np.random.default_rng(seed)
     solve_times = np.full(n_steps, np.nan)
     statuses: Counter[str] = Counter()
@@ -166,6 +175,7 @@ def run(
         "steps": n_steps,
         "seed": seed,
         "noise": noise,
+        "accelerating_backups": accelerating_backups,
         "wall_s": wall,
         "steps_per_s": n_steps / wall,
         "statuses": dict(statuses),
@@ -221,7 +231,8 @@ def markdown(rec: dict[str, Any], ana: dict[str, Any], meta: dict[str, Any]) -> 
         "",
         "Produced by `benchmarks/soak.py` (one run, numbers as measured).",
         "",
-        f"- {n:,} shielded steps (tube shield, GP-learned W, noise `{rec['noise']}`), random "
+        f"- {n:,} shielded steps (tube shield, GP-learned W, noise `{rec['noise']}`, "
+        f"accelerating backups `{rec.get('accelerating_backups', 'never')}`), random "
         "actions (uniform in [-1, 1]², each held 1–20 steps), "
         f"{c.get('episodes', 0)} episodes with seeds {rec['seed']}–"
         f"{rec['seed'] + c.get('episodes', 1) - 1}.",
@@ -322,6 +333,12 @@ def main() -> None:
     ap.add_argument("--tracemalloc", action="store_true", help="also trace the Python heap")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/soak.md"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--accelerating-backups",
+        choices=BACKUP_MODES,
+        default=ShieldConfig().accelerating_backups,
+        help="ShieldConfig.accelerating_backups (default: the shield's default, %(default)s)",
+    )
     args = ap.parse_args()
     if args.steps < 1 or args.sample_every < 1:
         ap.error("--steps and --sample-every must be positive")
@@ -335,6 +352,7 @@ def main() -> None:
         args.noise,
         args.tracemalloc,
         progress=not args.no_progress,
+        accelerating_backups=args.accelerating_backups,
     )
     ana = analyse(rec, warmup, args.max_slope)
     meta = {

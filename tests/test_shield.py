@@ -326,8 +326,8 @@ def test_pass_then_brake_backup_clears_a_crossing_before_the_car_arrives() -> No
 def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> None:
     """Ego at 10 m/s, full throttle, a car 15-25 m short of the crossing at 10 m/s (small
     oracle W, so that braking and accelerating backups can be tracked). Where no brake-now or
-    keep-speed backup verifies (the default ``accelerating_backups="never"`` refuses the
-    throttle), ``"policy"`` commits an *accelerate, then brake* backup and keeps the throttle.
+    keep-speed backup verifies (``accelerating_backups="never"`` refuses the throttle),
+    ``"policy"`` (the default) commits an *accelerate, then brake* backup and keeps the throttle.
     The committed backup is checked against the crossing car's own motion (sampled every
     10 ms): the footprints never meet. The full-stack mode (no policy command) does not use
     them under ``"policy"``."""
@@ -337,7 +337,7 @@ def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> No
     for ego_x in np.arange(30.0, 46.0, 2.0):
         for cross_y in np.arange(-25.0, -15.0, 2.5):
             per = _crossing_perception(float(ego_x), float(cross_y))
-            never = _filter(oracle_W=W).project(per, full)
+            never = _filter(accelerating_backups="never", oracle_W=W).project(per, full)
             if never.status == "ok":
                 continue
             filt = _filter(accelerating_backups="policy", oracle_W=W)
@@ -521,9 +521,9 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
     unbiased W). From a reference that starts at the perceived heading the footprint sweep of
     the tube's heading range swings the rear corners off the road and the QP is infeasible on
     the IRIS region (the car would stand there for good); the reference starts at the heading
-    consistent with the tube that is nearest the road's, and the same QP is solved. (Checked
-    with ``recovery_speed = 0``; with the shield's default the perceived start is solved too:
-    the recovery relaxes the violated road-edge face by its violation.)"""
+    consistent with the tube that is nearest the road's, and the same QP is solved. (The
+    shield's ``recovery_speed`` is 0; with the opt-in recovery the perceived start is solved
+    too: it relaxes the violated road-edge face by its violation.)"""
     from dataclasses import replace as dc_replace
 
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
@@ -533,9 +533,8 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
         np.array([-0.005, -0.012, -0.011, -0.005]), np.array([0.008, 0.008, 0.021, 0.0064])
     )
     filt = _filter()
-    assert filt.mpc_config.recovery_speed == 1.0
-    recovering = TubeMPC(filt.mpc_config)
-    filt.mpc_config = dc_replace(filt.mpc_config, recovery_speed=0.0)
+    assert filt.mpc_config.recovery_speed == 0.0
+    recovering = TubeMPC(dc_replace(filt.mpc_config, recovery_speed=1.0))
     mpc, planner, _ = filt._lazy()
     Z = mpc.tube(0.0, 0.08, W).Z_local
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())

@@ -202,9 +202,12 @@ class MPCConfig:
         that violation: the plan may not increase it, but it is not infeasible from the start.
         A car that came to rest where the footprint's margins (its heading uncertainty, say)
         reach over the road edge could otherwise never move again: every plan from there is
-        infeasible, and braking at rest does nothing. Not in the paper (a liveness measure; the
-        constraint keeps the violation from growing, so the true footprint stays within the
-        relaxed face, no farther out than it already may be).
+        infeasible, and braking at rest does nothing. Not in the paper; off by default, and
+        the shield does not turn it on, because it is not safe: each face is relaxed by its
+        largest violation over the constrained steps, so at a step whose tightened bound is
+        looser the plan may go deeper than the start, and the start's margins (perception,
+        heading) are already used up. In the soak (random actions, seed 298) a car at 0.6 m/s
+        steered outward under it and put a corner beyond the shoulder; with 0 it stands there.
     fallback_heading_gain, fallback_lateral_gain : float, default 1.0, 0.3
         Gains of the braking lane-holding law ``delta = k_theta (theta_ref - theta) -
         atan(k_y e_lat / max(v, 1))`` (rad/rad, 1/s).

@@ -21,12 +21,13 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
    envelope while it still brakes beyond the horizon, and comes to rest where no car's envelope
    reaches it before ``rest_horizon``. The backups tried are: brake at once, then keep the speed
    for each of ``cruise_times`` and brake (clearing a crossing lane before the crossing car
-   arrives instead of stopping in front of it), then (opt-in ``accelerating_backups``)
-   accelerate for each of ``cruise_times`` and brake. Otherwise the filter tracks the last verified
-   backup (which starts where the last accepted step was headed), re-verified as the same
-   maneuver against the new prediction; without one it brakes at the actuator limit, holding
-   its lane, unless that braking would stop in the predicted path and continuing the lost
-   backup's maneuver would not (then the maneuver is continued, unverified).
+   arrives instead of stopping in front of it), then (``accelerating_backups``, by default on
+   the steps with a policy command) accelerate for each of ``cruise_times`` and brake.
+   Otherwise the filter tracks the last verified backup (which starts where the last accepted
+   step was headed), re-verified as the same maneuver against the new prediction; without one
+   it brakes at the actuator limit, holding its lane, unless that braking would stop in the
+   predicted path and continuing the lost backup's maneuver would not (then the maneuver is
+   continued, unverified).
 
 The plan and the MPC reference start at the heading nearest the road's among those consistent
 with the tube (:meth:`SafetyFilter._nominal_heading_state`; the perceived heading when the W is
@@ -179,15 +180,18 @@ class ShieldConfig:
         ones): accelerate at 90 % of the MPC's tightened ``a_max`` for each of ``cruise_times``
         (up to the planner's ``v_max``), then brake. A policy that accelerates across a crossing
         lane is refused when only keeping its speed is checked: the car then stops in front of
-        the crossing although it could clear it. ``"policy"`` tries them on the steps that have
-        a policy command (the shield wrapper); ``"always"`` also for the full-stack agents,
-        whose candidates track the Frenet plan; ``"never"`` (default) keeps the keep-speed
-        backups only. Not the default because they commit the car to more passes, and a
-        committed pass whose re-verification fails (a new, noisy perception of the crossing
-        car) ends in the last resort, braking at the limit, in front of or in the crossing:
-        with ``"policy"``, 1 collision in 400 shielded evaluation episodes of the RL benchmark
-        (training seed 0) and 3 instead of 1 in the soak's 10^5 random-action steps
-        (``benchmarks/results/shield_rl_accelerating.md``, ``soak_accelerating.md``).
+        the crossing although it could clear it. ``"policy"`` (default) tries them on the
+        steps that have a policy command (the shield wrapper); ``"always"`` also for the
+        full-stack agents, whose candidates track the Frenet plan; ``"never"`` keeps the
+        keep-speed backups only. They commit the car to more passes, and a committed pass whose
+        re-verification fails (a new, noisy perception of the crossing car) ends in the last
+        resort: before the last resort continued a lost pass (stop 14), ``"policy"`` had 1
+        collision in 400 shielded evaluation episodes of the RL benchmark and 3 instead of 1
+        in the soak (``benchmarks/results/shield_rl_accelerating.md``,
+        ``soak_accelerating.md``, sources ``807cba3aa00a``). With the continuation (sources
+        ``c712afc2b7c3``, the four seed-0 agents with the shield at evaluation): 0 collisions
+        in 400 episodes, 0.1-3.5 more mean return than ``"never"``, no episode worse by more
+        than 2; the soak and the RL benchmark on the current default are in the README.
     """
 
     robust: bool = True
@@ -207,7 +211,7 @@ class ShieldConfig:
     cruise_times: tuple[float, ...] = (1.0, 2.0, 3.0)
     correction_penalty: float = 0.0
     plan_rescue: bool = True
-    accelerating_backups: str = "never"
+    accelerating_backups: str = "policy"
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -427,7 +431,6 @@ class SafetyFilter:
                 speed_quantum=1.0,
                 v_floor=8.0,
                 nominal_heading_error=0.05,
-                recovery_speed=1.0,
             )
         else:
             mpc_cfg = config.mpc
