@@ -19,8 +19,10 @@ from safe_tube_env.control import (
     inputs_from_states,
     tighten_constraints,
 )
+from safe_tube_env.control.qp import solve_qp
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope, Zonotope
+from safe_tube_env.geometry.shapes import rectangle_corners
 
 CFG = MPCConfig()
 N, DT = CFG.horizon, CFG.dt
@@ -365,6 +367,7 @@ def test_inputs_from_states_inverts_the_model() -> None:
         ({"theta_max": 4.0}, "theta_max"),
         ({"perception_error": (-0.1, 0.0)}, "perception"),
         ({"recovery_speed": -1.0}, "recovery_speed"),
+        ({"lookahead_time": -0.5}, "lookahead_time"),
     ],
 )
 def test_config_validation(kwargs: dict, match: str) -> None:
@@ -680,3 +683,124 @@ def test_recovery_speed_relaxes_only_the_violated_face_and_never_deepens_it() ->
         b = TubeMPC(MPCConfig(recovery_speed=1.0, **base)).solve(xs[0], xs, urs, X, W)
         assert a.status == b.status == ("infeasible" if y < 0.0 else "ok")
         np.testing.assert_array_equal(a.u, b.u)
+
+
+# ------------------------------------------------------------------ drift look-ahead
+_SHIELD_LIKE: dict[str, Any] = dict(
+    perception_error=(0.2, 0.2),
+    perception_heading_error=0.1,
+    nominal_heading_error=0.05,
+    v_floor=8.0,
+)
+_EDGE = HPolytope(
+    np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]]),
+    np.array([3.0, 5.0, 1e4, 10.0]),
+)
+_W_LA = (-np.array([0.01, 0.01, 0.01, 0.003]), np.array([0.01, 0.01, 0.01, 0.003]))
+
+
+def _road_reference(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference along the road (heading 0) from the car's position at its speed."""
+    t = np.arange(N + 1) * DT
+    xr = np.column_stack(
+        [x[0] + x[2] * t, np.full(N + 1, x[1]), np.full(N + 1, x[2]), np.zeros(N + 1)]
+    )
+    return xr, inputs_from_states(xr, DT, CFG.wheelbase)
+
+
+def _closed_loop(lookahead: float, steps: int = 120) -> tuple[list[str], np.ndarray]:
+    """A policy steering slightly toward the edge ``y = -3`` at 8 m/s, heading 0.04 rad
+    outward, the MPC projecting its command every step (perfect perception, no disturbance)."""
+    mpc = TubeMPC(MPCConfig(lookahead_time=lookahead, **_SHIELD_LIKE))
+    x = np.array([0.0, 0.0, 8.0, -0.04])
+    statuses: list[str] = []
+    states = [x]
+    for _ in range(steps):
+        xr, ur = _road_reference(x)
+        sol = mpc.solve(x, xr, ur, _EDGE, _W_LA, u_target=np.array([0.0, -0.02]))
+        statuses.append(sol.status)
+        x = MODEL.step(x, sol.u, DT)
+        states.append(x)
+    return statuses, np.array(states)
+
+
+def test_drift_lookahead_keeps_the_projection_feasible_where_the_horizon_alone_does_not() -> None:
+    """Without the look-ahead every 0.25 s horizon is feasible until the car, drifting toward
+    the edge, can no longer turn within one (a step not ``ok``: the shield would brake at the
+    limit there). With ``lookahead_time = 0.5`` every step is solved, the car turns parallel
+    to the edge (heading -> 0) and its footprint never leaves the region."""
+    plain, _ = _closed_loop(0.0)
+    assert any(st != "ok" for st in plain)
+    ahead, states = _closed_loop(0.5)
+    assert all(st == "ok" for st in ahead)
+    assert abs(states[-1, 3]) < 1e-3 and states[-1, 1] > -1.5
+    for x in states:
+        corners = rectangle_corners(x[:2], float(x[3]), CFG.car_length, CFG.car_width)
+        assert np.all(corners @ _EDGE.A.T <= _EDGE.b + 1e-9)
+
+
+# (lateral offset, heading) near the edge y = -3: the rows bind for the third
+_LA_CASES = [(-0.95, -0.06), (-1.0, -0.05), (-1.05, -0.04), (-1.1, -0.02)]
+
+
+def test_drift_lookahead_rows_hold_for_every_state_of_the_tube() -> None:
+    """The nominal plan of a solve with the look-ahead, checked against its definition
+    (:attr:`MPCConfig.lookahead_time`) on vertices of the tube ``Z`` at every step 1..N
+    (the footprint and perception margins from :func:`tighten_constraints`): every
+    shifted point of every sampled tube state satisfies the face bound, and the bound is
+    reached (to 1e-3 m) at some step, so the rows are active."""
+    T = 0.5
+    mpc = TubeMPC(MPCConfig(lookahead_time=T, **_SHIELD_LIKE))
+    rng = np.random.default_rng(3)
+    active = 0
+    for y, th in _LA_CASES:
+        x = np.array([0.0, y, 8.0, th])
+        xr, ur = _road_reference(x)
+        sol = mpc.solve(x, xr, ur, _EDGE, _W_LA, u_target=np.array([0.0, -0.05]))
+        assert sol.status == "ok" and sol.xbar is not None
+        Z = mpc.tube(float(xr[0, 2]), float(xr[0, 3]), _W_LA).Z_local
+        tc = tighten_constraints(
+            _EDGE.A, _EDGE.b, Z, xr[:, 3], mpc.config, np.zeros(2), np.zeros(2), np.arange(N + 1)
+        )
+        G = np.asarray(Z.generators)
+        xi = rng.choice([-1.0, 1.0], size=(4000, G.shape[1]))
+        for k in range(1, N + 1):
+            R = heading_frame(float(xr[k, 3]))[:2, :2].T  # local -> global
+            n = np.array([-np.sin(xr[k, 3]), np.cos(xr[k, 3])])
+            for j in range(_EDGE.n_constraints):
+                H = _EDGE.A[j]
+                # the worst tube vertex for this face, and random vertices
+                d_loc = np.array([*(R.T @ H), 0.0, T * xr[k, 2] * float(H @ n)])
+                ext = np.vstack([np.sign(G.T @ d_loc)[None, :], xi])
+                z = np.asarray(Z.center)[None, :] + ext @ G.T
+                p = sol.xbar[k, :2][None, :] + z[:, :2] @ R.T
+                dth = sol.xbar[k, 3] + z[:, 3] - xr[k, 3]
+                q = p + T * xr[k, 2] * dth[:, None] * n[None, :]
+                bound = _EDGE.b[j] - tc.margin_N[j] - tc.margin_F[k, j]
+                val = q @ H
+                assert np.all(val <= bound + 1e-7)
+                active += int(val.max() > bound - 1e-3)
+    assert active >= 1
+
+
+def test_drift_lookahead_is_dropped_when_it_makes_the_problem_infeasible() -> None:
+    """Close to the edge, heading outward, with a long look-ahead (1 s): where the horizon
+    alone is still feasible and the look-ahead rows are not (checked by solving the
+    assembled QP with them), the solve returns the plain problem's solution instead of
+    failing."""
+    found = 0
+    for y in np.arange(-1.0, -1.4, -0.02):
+        x = np.array([0.0, float(y), 8.0, -0.06])
+        xr, ur = _road_reference(x)
+        plain = TubeMPC(MPCConfig(**_SHIELD_LIKE)).solve(x, xr, ur, _EDGE, _W_LA)
+        if plain.status != "ok":
+            continue
+        probe = TubeMPC(MPCConfig(lookahead_time=1.0, **_SHIELD_LIKE))
+        probe._assemble(x, xr, ur, _EDGE, probe.tube(8.0, 0.0, _W_LA), None, None, None, True)
+        if solve_qp(probe._ws, "daqp", {}).found:
+            continue
+        found += 1
+        sol = TubeMPC(MPCConfig(lookahead_time=1.0, **_SHIELD_LIKE)).solve(x, xr, ur, _EDGE, _W_LA)
+        assert sol.status == "ok"
+        np.testing.assert_allclose(sol.u, plain.u, atol=1e-9)
+    assert found >= 1

@@ -208,6 +208,24 @@ class MPCConfig:
         looser the plan may go deeper than the start, and the start's margins (perception,
         heading) are already used up. In the soak (random actions, seed 298) a car at 0.6 m/s
         steered outward under it and put a corner beyond the shoulder; with 0 it stands there.
+    lookahead_time : float, default 0.0
+        Drift look-ahead ``T``, s (``>= 0``; ``0`` disables it). At every step ``k = 1..N``
+        each state of the tube around the nominal one must also satisfy the position
+        constraints after the lateral drift its heading error would add over ``T``:
+        ``H_j (p + T v_k (theta - theta_k) n_k) <= b_j - margin_N - margin_F[k]`` for all
+        ``(p, theta)`` in ``xbar_k ⊕ Z``, with ``n_k = (-sin theta_k, cos theta_k)`` and
+        ``v_k``, ``theta_k`` the reference's (linear in the state; tightened by the exact
+        support of ``Z`` in that direction). Near a face of ``X_c`` the heading error toward
+        it is then at most the distance over ``T v``: the car approaches the face no faster
+        than exponentially with time constant ``T`` (a discrete control-barrier condition).
+        The horizon (0.25 s by default) is too short to see that a car heading toward a face
+        will not be able to turn back in time: every constraint holds over it, a later solve
+        is infeasible, and the shield brakes at the limit. Constraining the nominal alone
+        would not help: the plan promises to turn later (or shifts within the tube) and the
+        applied input stays the same. Not a safety constraint (the footprint constraints of
+        every step are) and not in the paper: a viability margin. When the problem is
+        infeasible with these rows it is solved again without them, so the option never
+        makes the MPC less feasible.
     fallback_heading_gain, fallback_lateral_gain : float, default 1.0, 0.3
         Gains of the braking lane-holding law ``delta = k_theta (theta_ref - theta) -
         atan(k_y e_lat / max(v, 1))`` (rad/rad, 1/s).
@@ -246,6 +264,7 @@ class MPCConfig:
     fallback_lateral_gain: float = 0.3
     W_frame: Literal["global", "heading"] = "global"
     recovery_speed: float = 0.0
+    lookahead_time: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -274,6 +293,7 @@ class MPCConfig:
             "fallback_heading_gain",
             "fallback_lateral_gain",
             "recovery_speed",
+            "lookahead_time",
         ):
             _nonnegative(name, float(getattr(self, name)))
         if len(self.Q) != 4 or any(not np.isfinite(q) or q < 0 for q in self.Q):
@@ -1445,12 +1465,18 @@ class _LTVMPC:
             X_c = self._recovery_region(x0, xr, X_c, ts)
         t1 = time.perf_counter()
         timings = {"z_s": t1 - t0}
-        cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets)
+        lookahead = cfg.lookahead_time > 0.0
+        cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets, lookahead)
         t2 = time.perf_counter()
         timings["assembly_s"] = t2 - t1
         opts = dict(cfg.solver_options)
         res = solve_qp(self._ws, cfg.solver, opts)
         timings["solve_s"] = res.solve_s
+        if lookahead and (not res.found or res.x is None):
+            # the drift look-ahead is a viability margin, not a constraint of the problem
+            cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets, False)
+            res = solve_qp(self._ws, cfg.solver, opts)
+            timings["solve_s"] += res.solve_s
         if not res.found or res.x is None:
             return self._fallback(x0, xr, ts, timings, cons)
         return self._extract(res.x, x0, xr, ur, ts, timings, cons)
@@ -1543,6 +1569,7 @@ class _LTVMPC:
         u_target: ArrayLike | None,
         terminal_set: HPolytope | None,
         state_sets: Mapping[int, HPolytope] | None,
+        lookahead: bool = False,
     ) -> TightenedConstraints:
         cfg = self.config
         N = cfg.horizon
@@ -1559,6 +1586,8 @@ class _LTVMPC:
             if not (0 <= k <= N) or P.dim != _N_X:
                 raise ValueError(f"state set for step {k} must be a 4-D HPolytope, k in 0..{N}")
         n_extra = sum(P.n_constraints for _, P in extra)
+        if lookahead:
+            n_extra += N * X_c.n_constraints
         if u_target is not None:
             ut = np.asarray(u_target, dtype=np.float64).reshape(_N_U)
         else:
@@ -1616,6 +1645,8 @@ class _LTVMPC:
             np.matmul(P.A, S[k], out=ws.G[row : row + p])
             ws.h[row : row + p] = P.b - P.A @ (xr[k] + s[k])
             row += p
+        if lookahead:
+            row = self._lookahead_rows(row, X_c, xr, S, s, kd, margin_N, margin_F)
         self._S_view, self._s_view = S, s
         return TightenedConstraints(
             steps=np.arange(0 if self.robust else 1, N + 1),
@@ -1630,6 +1661,47 @@ class _LTVMPC:
             u_lo=kd.u_lo.copy(),
             u_hi=kd.u_hi.copy(),
         )
+
+    def _lookahead_rows(
+        self,
+        row: int,
+        X_c: HPolytope,
+        xr: FloatArray,
+        S: FloatArray,
+        s: FloatArray,
+        kd: _KernelData,
+        margin_N: FloatArray,
+        margin_F: FloatArray,
+    ) -> int:
+        """Write the drift look-ahead rows of steps ``1..N`` from ``row``; return the next row.
+
+        Face ``j`` at step ``k``: ``H_j (p + T v_k (theta - theta_k) n_k) <= b_j - margin_N[j] -
+        margin_F[k, j] - h_Z(d)`` for every state ``(p, theta)`` of the tube around the nominal
+        one, with ``n_k = (-sin theta_k, cos theta_k)``, ``v_k``, ``theta_k`` the reference's,
+        and ``d = (H_j R_k, 0, T v_k H_j n_k)`` the direction in the heading frame (its exact
+        support on ``Z``). On ``dx_k = S_k z + s_k`` (see :attr:`MPCConfig.lookahead_time`).
+        """
+        ws = self._ws
+        T = self.config.lookahead_time
+        A = np.ascontiguousarray(X_c.A, dtype=np.float64)
+        n_c = A.shape[0]
+        for k in range(1, self.config.horizon + 1):
+            th = float(xr[k, 3])
+            c, sn = math.cos(th), math.sin(th)
+            d0 = A[:, 0] * c + A[:, 1] * sn
+            d1 = -A[:, 0] * sn + A[:, 1] * c
+            reach = T * max(float(xr[k, 2]), 0.0)
+            dth = reach * d1
+            supp = d0 * kd.Zc[0] + d1 * kd.Zc[1] + dth * kd.Zc[3]
+            if kd.Zg.shape[1]:
+                supp = supp + np.abs(
+                    np.outer(d0, kd.Zg[0]) + np.outer(d1, kd.Zg[1]) + np.outer(dth, kd.Zg[3])
+                ).sum(axis=1)
+            b_look = X_c.b - margin_N - margin_F[k] - supp
+            ws.G[row : row + n_c] = A @ S[k, :2] + np.outer(dth, S[k, 3])
+            ws.h[row : row + n_c] = b_look - A @ (xr[k, :2] + s[k, :2]) - dth * s[k, 3]
+            row += n_c
+        return row
 
     def _clip_input(self, u_raw: FloatArray) -> tuple[FloatArray, bool]:
         """``clip(u_raw, U)`` and whether ``u_raw`` was in ``U`` to 1e-6 (false if not a number)."""

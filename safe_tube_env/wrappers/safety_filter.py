@@ -431,6 +431,7 @@ class SafetyFilter:
                 speed_quantum=1.0,
                 v_floor=8.0,
                 nominal_heading_error=0.05,
+                lookahead_time=0.5,
             )
         else:
             mpc_cfg = config.mpc
