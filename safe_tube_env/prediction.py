@@ -99,6 +99,7 @@ __all__ = [
     "PredictionConfig",
     "footprint_extent",
     "interval_cos",
+    "lane_heading_bounds",
     "predict",
     "reachable_boxes",
     "reachable_polygons",
@@ -136,6 +137,16 @@ class PredictionConfig:
         stretch of its lane it can reach. A lane-following car turns with its lane, and
         ``lane_yaw_rate`` bounds what it adds (a lane change, the lane-keeping correction).
         Cars without a lane keep ``omega_max``.
+    lane_heading_error : float or None
+        Bound of a lane-matched car's true heading relative to its lane's heading at its true
+        position, rad (default ``None``: not used). With it, the initial heading interval of a
+        car with a lane is the perceived ``theta -+ state_uncertainty[3]`` intersected with the
+        lane's heading ``-+ (lane_heading_error + kappa_hi * r_s)`` at the perceived position
+        (``r_s`` bounds the arc-length error that the position uncertainty causes, ``kappa_hi`` the
+        largest curvature near it; see :func:`lane_heading_bounds`). It is a traffic-model
+        assumption like ``lane_yaw_rate``: a car that is in its lane and not changing lanes.
+        When the intersection is empty (the perception contradicts the model) the perceived
+        interval is kept.
     a_lat_max : float
         Lateral-acceleration bound ``|v omega| <= a_lat_max``, m/s² (default ``inf``: off). It is
         sound but loose (the bound uses the slowest reachable speed, while the widest lateral
@@ -163,6 +174,7 @@ class PredictionConfig:
     a_max: float = 4.0
     omega_max: float = 0.5
     lane_yaw_rate: float | None = None
+    lane_heading_error: float | None = None
     a_lat_max: float = float("inf")
     substeps: int = 20
     splits: int = 6
@@ -194,6 +206,13 @@ class PredictionConfig:
         ):
             raise ValueError(
                 f"lane_yaw_rate must be None or finite and >= 0, got {self.lane_yaw_rate!r}"
+            )
+        if self.lane_heading_error is not None and (
+            not np.isfinite(self.lane_heading_error) or self.lane_heading_error < 0.0
+        ):
+            raise ValueError(
+                "lane_heading_error must be None or a finite angle >= 0 rad, "
+                f"got {self.lane_heading_error!r}"
             )
         if np.isnan(self.a_lat_max) or self.a_lat_max < 0.0:
             raise ValueError(f"a_lat_max must be >= 0 (inf allowed), got {self.a_lat_max!r}")
@@ -465,6 +484,8 @@ def _split_polygons_kernel(
     splits: int,
     heading_frame: bool,
     unc: FloatArray,
+    th_lo0: FloatArray,
+    th_hi0: FloatArray,
     v_max: float,
     a_min: float,
     a_max: float,
@@ -474,7 +495,8 @@ def _split_polygons_kernel(
 ) -> None:
     """Fill ``out`` (K, n, splits, 4, 2) with the sound split reachable rectangles.
 
-    ``omega`` (n,) is each obstacle's yaw-rate bound, rad/s.
+    ``omega`` (n,) is each obstacle's yaw-rate bound, rad/s; ``th_lo0``, ``th_hi0`` (n,) its
+    initial heading interval, rad (``unc[3]`` is not used).
 
     Scalar loop of the bound of :func:`reachable_polygons`. Index ``i`` runs over sub-steps
     ``[tau_{i-1}, tau_i]``, ``tau_i = i h``. Per sub-step, the heading window of a subset
@@ -507,7 +529,7 @@ def _split_polygons_kernel(
     e1s = np.empty(n_sub + 1)  # footprint half-extents of each sub-step, m
     e2s = np.empty(n_sub + 1)
     for o in range(n):
-        px, py, v, th = states[o, 0], states[o, 1], states[o, 2], states[o, 3]
+        px, py, v = states[o, 0], states[o, 1], states[o, 2]
         fa = 0.5 * lengths[o]
         fb = 0.5 * widths[o]
         r_fp = np.hypot(fa, fb)
@@ -515,8 +537,8 @@ def _split_polygons_kernel(
         v0_lo = max(v - unc[2], 0.0)
         v0_hi = max(v + unc[2], 0.0)
         v_cap = max(v_max, v0_hi)
-        th0_lo = th - unc[3]
-        th0_hi = th + unc[3]
+        th0_lo = th_lo0[o]
+        th0_hi = th_hi0[o]
         # without the lateral-acceleration bound and with the previous obstacle's yaw-rate
         # bound, the spread and its cosine and sine are those of the previous obstacle
         same_spread = o > 0 and not a_lat_max < np.inf and omega[o] == omega[o - 1]
@@ -635,6 +657,7 @@ def reachable_polygons(
     dt: float,
     config: PredictionConfig,
     omega: ArrayLike | None = None,
+    heading: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> tuple[FloatArray, IntArray]:
     """Sound occupancy of the obstacle model as ``m = config.splits`` rectangles per step.
 
@@ -688,6 +711,9 @@ def reachable_polygons(
     omega : array_like, shape (n,), optional
         Per-obstacle yaw-rate bounds, rad/s (default ``config.omega_max`` for all; see
         :func:`lane_yaw_rate_bounds`).
+    heading : tuple of two array_like, shape (n,), optional
+        Per-obstacle initial heading intervals ``(lo, hi)``, rad (default ``theta -+
+        state_uncertainty[3]``; see :func:`lane_heading_bounds`).
 
     Returns
     -------
@@ -707,6 +733,14 @@ def reachable_polygons(
         w = np.ascontiguousarray(np.broadcast_to(np.asarray(omega, dtype=float), (n,)))
         if not np.all(np.isfinite(w)) or np.any(w < 0.0):
             raise ValueError(f"omega must be finite yaw-rate bounds >= 0, got {omega!r}")
+    if heading is None:
+        th_lo = states[:, 3] - config.state_uncertainty[3]
+        th_hi = states[:, 3] + config.state_uncertainty[3]
+    else:
+        th_lo = np.ascontiguousarray(np.broadcast_to(np.asarray(heading[0], dtype=float), (n,)))
+        th_hi = np.ascontiguousarray(np.broadcast_to(np.asarray(heading[1], dtype=float), (n,)))
+        if not (np.all(np.isfinite(th_lo)) and np.all(np.isfinite(th_hi))) or np.any(th_lo > th_hi):
+            raise ValueError(f"heading must be finite intervals with lo <= hi, got {heading!r}")
     if n > 0 and n_steps > 0:
         _split_polygons_kernel(
             states,
@@ -718,6 +752,8 @@ def reachable_polygons(
             m,
             config.frame == "heading",
             np.asarray(config.state_uncertainty, dtype=float),
+            np.ascontiguousarray(th_lo),
+            np.ascontiguousarray(th_hi),
             float(config.v_max),
             float(config.a_min),
             float(config.a_max),
@@ -727,6 +763,56 @@ def reachable_polygons(
         )
     owner = np.repeat(np.arange(n, dtype=np.int64), m)
     return out.reshape(n_steps, n * m, 4, 2), owner
+
+
+def lane_heading_bounds(
+    obstacles: Sequence[PerceivedObstacle], config: PredictionConfig
+) -> tuple[FloatArray, FloatArray]:
+    """Per-obstacle initial heading intervals of the short-term stage, rad, two arrays (n,).
+
+    The perceived ``theta -+ e_th`` (``e_th = state_uncertainty[3]``) for every car unless
+    ``config.lane_heading_error`` ``eps`` is set; then, for a car with a lane, it is intersected
+    with the lane's heading ``theta_l(s_p) -+ (eps + kappa_hi r_s)``. ``s_p`` is the arc length of
+    the perceived position; the true position is within ``e_p`` (the position uncertainty's
+    diagonal) of it, so at lateral offset ``|d| <= |d_p| + e_p`` its arc length is within
+    ``r_s = e_p / (1 - kappa_hi (|d_p| + e_p))`` of ``s_p`` and the lane's heading there within
+    ``kappa_hi r_s`` of ``theta_l(s_p)`` (``kappa_hi`` the largest ``|kappa|`` of the lane's
+    pieces meeting ``s_p -+ (r_s + 1 m)``). The true heading is within ``eps`` of the lane's
+    heading at the true position (the model), hence in the intersection. Where
+    ``kappa_hi (|d_p| + e_p) > 1/2``, or the intersection is empty (the perception contradicts
+    the model), the perceived interval is kept.
+    """
+    obs = list(obstacles)
+    n = len(obs)
+    e_th = float(config.state_uncertainty[3])
+    theta = np.array([float(o.state[3]) for o in obs], dtype=float).reshape(n)
+    lo, hi = theta - e_th, theta + e_th
+    eps = config.lane_heading_error
+    if eps is None:
+        return lo, hi
+    unc = config.state_uncertainty
+    e_p = float(np.hypot(unc[0], unc[1]))
+    for i, o in enumerate(obs):
+        lane = o.lane
+        if lane is None:
+            continue
+        s_arr, d_arr = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
+        s0, d_abs = float(s_arr), abs(float(d_arr)) + e_p
+        # curvature near s0 (a window of 2 e_p + 1 m covers r_s while kappa d_abs <= 1/2)
+        reach = 2.0 * e_p + 1.0
+        meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
+        kappa = np.abs(lane._kappa[meet])
+        k_hi = float(kappa.max()) if kappa.size else 0.0
+        if k_hi * d_abs > 0.5:
+            continue
+        r_s = e_p / (1.0 - k_hi * d_abs)
+        th_l = float(lane.evaluate(s0)[2])
+        th_l = theta[i] + float(np.angle(np.exp(1j * (th_l - theta[i]))))  # nearest to theta
+        half = float(eps) + k_hi * r_s
+        new_lo, new_hi = max(lo[i], th_l - half), min(hi[i], th_l + half)
+        if new_lo <= new_hi:
+            lo[i], hi[i] = new_lo, new_hi
+    return lo, hi
 
 
 def lane_yaw_rate_bounds(
@@ -1278,6 +1364,7 @@ def predict(
                 lane_count[i] = table.shape[0]
         chain = np.concatenate(tables) if tables else np.zeros((0, 9))  # writable copy
         if n_short > 0:
+            th_lo, th_hi = lane_heading_bounds(obs, cfg)
             _split_polygons_kernel(
                 states,
                 lengths,
@@ -1288,6 +1375,8 @@ def predict(
                 m,
                 cfg.frame == "heading",
                 np.asarray(cfg.state_uncertainty, dtype=float),
+                th_lo,
+                th_hi,
                 float(cfg.v_max),
                 float(cfg.a_min),
                 float(cfg.a_max),

@@ -604,3 +604,104 @@ def test_lane_relative_prediction_is_the_per_car_bound_and_sound_on_a_curve() ->
             corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
             # by convexity, a rectangle holding the 4 corners holds the footprint
             assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)
+
+
+def test_lane_heading_bounds_closed_form() -> None:
+    """Straight lane (heading 0): the perceived ``theta -+ 0.1`` cut by ``0 -+ eps``. Circular
+    lane: the lane's heading at the perceived arc length, widened by ``kappa r_s``. No lane, no
+    ``lane_heading_error``, or a perception that contradicts the lane: the perceived interval."""
+    from safe_tube_env.prediction import lane_heading_bounds
+
+    eps = 0.05
+    cfg = PredictionConfig(lane_heading_error=eps)
+    straight = ReferenceLine([Segment(500.0)])
+    R = 60.0
+    ring = ReferenceLine([Segment(30.0), Segment(0.5 * np.pi * R, 1.0 / R), Segment(100.0)])
+    x, y, th, _ = ring.evaluate(60.0)
+    cars = [
+        PerceivedObstacle(np.array([100.0, 0.5, 8.0, 0.08]), 5.0, 2.0, straight),
+        PerceivedObstacle(np.array([float(x), float(y), 8.0, float(th) - 0.02]), 5.0, 2.0, ring),
+        PerceivedObstacle(np.array([0.0, 0.0, 8.0, 0.08]), 5.0, 2.0, None),
+        PerceivedObstacle(np.array([100.0, 0.0, 8.0, 0.3]), 5.0, 2.0, straight),  # contradicts
+    ]
+    lo, hi = lane_heading_bounds(cars, cfg)
+    np.testing.assert_allclose([lo[0], hi[0]], [0.08 - 0.1, eps], atol=1e-12)
+    e_p = np.hypot(0.2, 0.2)
+    r_s = e_p / (1.0 - e_p / R)  # d = 0 on the ring
+    half = eps + r_s / R
+    np.testing.assert_allclose([lo[1], hi[1]], [float(th) - half, float(th) + half], atol=1e-9)
+    np.testing.assert_allclose([lo[2], hi[2]], [0.08 - 0.1, 0.08 + 0.1], atol=1e-12)
+    np.testing.assert_allclose([lo[3], hi[3]], [0.2, 0.4], atol=1e-12)
+    lo0, hi0 = lane_heading_bounds(cars, PredictionConfig())
+    np.testing.assert_allclose(hi0 - lo0, 0.2, atol=1e-12)
+    with pytest.raises(ValueError, match="lane_heading_error"):
+        PredictionConfig(lane_heading_error=-0.01)
+
+
+def test_lane_heading_prediction_is_sound_on_a_curve_and_tighter() -> None:
+    """:func:`predict` with ``lane_heading_error`` equals :func:`reachable_polygons` with the
+    per-car heading intervals and yaw-rate bounds. Monte Carlo on a curved lane (R = 60 m): cars
+    starting anywhere in the perceived box with a heading within ``eps`` of their lane's heading
+    at their true position, then following the lane at any speed profile plus any extra yaw
+    rate within ``lane_yaw_rate``, stay inside the union of each step's rectangles. The sets
+    reach less far sideways, toward the side the perception errs to, than with the perceived
+    heading alone."""
+    from dataclasses import replace as dc_replace
+
+    from safe_tube_env.prediction import lane_heading_bounds, lane_yaw_rate_bounds
+
+    eps, yaw = 0.05, 0.15
+    R = 60.0
+    ring = ReferenceLine([Segment(20.0), Segment(0.5 * np.pi * R, 1.0 / R), Segment(100.0)])
+    x, y, th, _ = ring.evaluate(40.0)
+    # perceived 0.07 rad off the lane: the lane bound cuts one side of the perceived interval
+    car = PerceivedObstacle(np.array([float(x), float(y), 12.0, float(th) + 0.07]), 5.0, 2.0, ring)
+    cfg = PredictionConfig(lane_yaw_rate=yaw, lane_heading_error=eps)
+    occ = predict([car], horizon=0.5, dt=DT, config=cfg)
+    lo, hi = lane_heading_bounds([car], cfg)
+    w = lane_yaw_rate_bounds([car], 0.5, cfg)
+    ref, _ = reachable_polygons(
+        car.state[None], 5.0, 2.0, 5, DT, dc_replace(cfg, omega_max=float(w[0])), heading=(lo, hi)
+    )
+    np.testing.assert_allclose(occ.polygons, ref)
+    wide = predict([car], horizon=0.5, dt=DT, config=dc_replace(cfg, lane_heading_error=None))
+    # sideways reach in the lane's frame at the car: the normal (-sin th, cos th)
+    nrm = np.array([-np.sin(float(th)), np.cos(float(th))])
+    reach = (occ.polygons[-1].reshape(-1, 2) - car.state[:2]) @ nrm
+    reach_wide = (wide.polygons[-1].reshape(-1, 2) - car.state[:2]) @ nrm
+    # (the other side has the same heading bound; the rectangles' orientations move with the
+    # split of the narrower interval, by millimetres)
+    assert reach.max() < reach_wide.max() - 0.5 and reach.min() >= reach_wide.min() - 0.02
+    # Monte Carlo
+    rng = np.random.default_rng(5)
+    n, fine = 600, 1e-3
+    unc = np.asarray(cfg.state_uncertainty)
+    x0 = car.state + unc * rng.uniform(-1.0, 1.0, size=(n, 4))
+    x0[: n // 2] = car.state + unc * (rng.integers(0, 2, size=(n // 2, 4)) * 2.0 - 1.0)
+    s0, _ = ring.to_frenet(x0[:, :2])
+    th_lane = ring.evaluate(s0)[2]
+    rel = np.where(rng.random(n) < 0.5, rng.choice([-eps, eps], size=n), rng.uniform(-eps, eps, n))
+    # the true heading: within eps of the lane and within the perception accuracy
+    x0[:, 3] = np.clip(th_lane + rel, car.state[3] - unc[3], car.state[3] + unc[3])
+    assert np.all(np.abs(x0[:, 3] - th_lane) <= eps + 1e-12)
+    assert np.mean(np.abs(x0[:, 3] - th_lane) > eps - 1e-9) > 0.2  # the model's extremes
+    acc = rng.choice([cfg.a_min, cfg.a_max, 0.0], size=n)
+    extra = rng.choice([-yaw, yaw, 0.0], size=n)
+    px, py, v, theta = (x0[:, j].copy() for j in range(4))
+    polys = occ.polygons
+    for step in range(1, round(0.5 / fine) + 1):
+        s_c, d_c = ring.to_frenet(np.stack((px, py), axis=-1))
+        kappa = ring.evaluate(s_c)[3]
+        k_path = kappa / (1.0 - kappa * d_c)
+        v_new = np.clip(v + acc * fine, 0.0, None)
+        omega = 0.5 * (v + v_new) * k_path + extra
+        mid = theta + 0.5 * omega * fine
+        step_len = 0.5 * (v + v_new) * fine
+        px, py = px + step_len * np.cos(mid), py + step_len * np.sin(mid)
+        theta, v = theta + omega * fine, v_new
+        k = min(int(np.ceil(step * fine / DT - 1e-9)), 5) - 1
+        if step % 10:
+            continue
+        for q in range(n):
+            corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
+            assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)

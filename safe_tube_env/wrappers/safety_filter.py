@@ -109,6 +109,16 @@ lane change with a lateral acceleration up to 0.25 v (2.5 m/s² at 10 m/s: a 4 m
 3 s, with a quintic profile); a sharper cut-in is outside the model, as it is for the long-term
 envelope of the backup check, which holds each car in its lane."""
 
+LANE_HEADING_ERROR = 0.06
+"""Default bound of a lane-matched car's heading relative to its lane, rad (the prediction's
+``lane_heading_error`` when ``ShieldConfig.prediction`` is ``None``). The env's traffic (IDM with
+highway-env's lane-following steering, no lane changes) stays within 0.040 rad of its lane's
+heading: the largest of 109,326 samples of every moving car over 150 random and 60 paper-scenario
+episodes (99.9 % quantile 0.033 rad; ``benchmarks/traffic_heading.py``). The perceived heading is
+off by up to ``sensor_accuracy[3]`` (0.1 rad at paper noise), so for a car in its lane the lane is
+the sharper source: the short-term sets of a slower car in the next lane no longer turn its
+corners toward the ego by the whole perception error."""
+
 BACKUP_MODES: tuple[str, ...] = ("policy", "always", "never")
 """The choices of :attr:`ShieldConfig.accelerating_backups`: on the steps with a policy
 command, on every step, on none."""
@@ -132,8 +142,9 @@ class ShieldConfig:
     planner : PlannerConfig
         Frenet planner parameters.
     prediction : PredictionConfig or None
-        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``
-        and ``lane_yaw_rate =`` :data:`LANE_YAW_RATE`.
+        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``,
+        ``lane_yaw_rate =`` :data:`LANE_YAW_RATE` and ``lane_heading_error =``
+        :data:`LANE_HEADING_ERROR`.
     gp : GPConfig
         Disturbance GP parameters.
     iris : IrisOptions
@@ -440,7 +451,9 @@ class SafetyFilter:
             config.prediction
             if config.prediction is not None
             else PredictionConfig(
-                state_uncertainty=config.sensor_accuracy, lane_yaw_rate=LANE_YAW_RATE
+                state_uncertainty=config.sensor_accuracy,
+                lane_yaw_rate=LANE_YAW_RATE,
+                lane_heading_error=LANE_HEADING_ERROR,
             )
         )
         # plans the car can follow: the planner's acceleration limits clamped to 90 % of the
