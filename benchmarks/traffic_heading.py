@@ -3,7 +3,7 @@
 The shield's short-term prediction bounds a lane-matched car's heading by its lane's heading
 plus/minus ``lane_heading_error`` (``safe_tube_env.wrappers.safety_filter.LANE_HEADING_ERROR``),
 a traffic-model assumption like ``LANE_YAW_RATE``. This script measures the true quantity: for
-every moving car (speed > 0.1 m/s) at every step, ``|wrap(theta - theta_lane(s))|`` with ``s``
+every car (standing ones too) at every step, ``|wrap(theta - theta_lane(s))|`` with ``s``
 the arc length of its true position on the lane the perception matches it to (the env's
 ``Traffic.lane_of``). The ego drives uniformly random actions (the traffic reacts to it). Episodes:
 ``SafeTube-Random-v0`` and each paper scenario, seeds from 5000. Results go to
@@ -36,7 +36,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def relative_headings(env_id: str, episodes: int, seed0: int) -> tuple[np.ndarray, dict[str, Any]]:
-    """Relative headings (rad) of every moving car at every step, and where the largest was.
+    """Relative headings (rad) of every car at every step, and where the largest was.
 
     Returns
     -------
@@ -61,8 +61,6 @@ def relative_headings(env_id: str, episodes: int, seed0: int) -> tuple[np.ndarra
             traffic = base._traffic
             states = traffic.states()
             for i in range(len(states)):
-                if states[i, 2] <= 0.1:
-                    continue
                 lane = traffic.lane_of(i)
                 s, d = lane.to_frenet(states[i, :2])
                 theta_lane = float(lane.evaluate(float(s))[2])
@@ -128,8 +126,8 @@ def main() -> None:
     lines = [
         "# Traffic heading relative to its lane",
         "",
-        "Produced by `benchmarks/traffic_heading.py` (one run, numbers as measured). Every moving",
-        "car (speed > 0.1 m/s) at every 0.05 s step, `|wrap(theta - theta_lane(s))|` at its true",
+        "Produced by `benchmarks/traffic_heading.py` (one run, numbers as measured). Every car",
+        "(standing ones too) at every 0.05 s step, `|wrap(theta - theta_lane(s))|` at its true",
         "state, on the lane the perception matches it to; the ego drives uniformly random actions.",
         f"Package sources `{meta['code']}`, {meta['wall_s']:.0f} s wall.",
         "",

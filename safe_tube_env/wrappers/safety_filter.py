@@ -112,9 +112,10 @@ envelope of the backup check, which holds each car in its lane."""
 LANE_HEADING_ERROR = 0.06
 """Default bound of a lane-matched car's heading relative to its lane, rad (the prediction's
 ``lane_heading_error`` when ``ShieldConfig.prediction`` is ``None``). The env's traffic (IDM with
-highway-env's lane-following steering, no lane changes) stays within 0.040 rad of its lane's
-heading: the largest of 109,326 samples of every moving car over 150 random and 60 paper-scenario
-episodes (99.9 % quantile 0.033 rad; ``benchmarks/traffic_heading.py``). The perceived heading is
+highway-env's lane-following steering, no lane changes) stays within 0.042 rad of its lane's
+heading: the largest of 126,888 samples of every car at every step over 150 random and 60
+paper-scenario episodes (the largest of a car almost at rest, 0.01 m/s; on the curve scenario
+0.027 rad; ``benchmarks/traffic_heading.py``). The perceived heading is
 off by up to ``sensor_accuracy[3]`` (0.1 rad at paper noise), so for a car in its lane the lane is
 the sharper source: the short-term sets of a slower car in the next lane no longer turn its
 corners toward the ego by the whole perception error."""
