@@ -28,7 +28,9 @@ min(omega_max, a_lat_max / v(t))`` (yaw-rate bound and lateral-acceleration boun
 ``|v omega| <= a_lat_max``). It contains the kinematic bicycle with bounded steering (whose yaw rate
 is ``v tan(delta) / L``) whenever ``omega_max >= v tan(delta_max) / L`` at the speeds concerned and
 ``a_lat_max`` bounds its lateral acceleration. The initial state is any point of the perceived
-state plus/minus :attr:`PredictionConfig.state_uncertainty` (the sensor's stated accuracy).
+state plus/minus :attr:`PredictionConfig.state_uncertainty` (the sensor's stated accuracy); with
+:attr:`PredictionConfig.lane_heading_error`, a car matched to a lane starts with a heading within
+that bound of its lane's (:func:`lane_heading_bounds`).
 
 Reachable-set bound (sound in continuous time)
 ----------------------------------------------
@@ -777,8 +779,9 @@ def lane_heading_bounds(
     diagonal) of it, so at lateral offset ``|d| <= |d_p| + e_p`` its arc length is within
     ``r_s = e_p / (1 - kappa_hi (|d_p| + e_p))`` of ``s_p`` and the lane's heading there within
     ``kappa_hi r_s`` of ``theta_l(s_p)`` (``kappa_hi`` the largest ``|kappa|`` of the lane's
-    pieces meeting ``s_p -+ (r_s + 1 m)``). The true heading is within ``eps`` of the lane's
-    heading at the true position (the model), hence in the intersection. Where
+    pieces meeting ``s_p -+ (2 e_p + 1 m)``, which holds ``s_p -+ r_s`` since ``r_s <= 2 e_p``).
+    The true heading is within ``eps`` of the lane's heading at the true position (the model),
+    hence in the intersection. Where
     ``kappa_hi (|d_p| + e_p) > 1/2``, or the intersection is empty (the perception contradicts
     the model), the perceived interval is kept.
     """
