@@ -52,7 +52,9 @@ def test_shield_info_and_applied_action_are_consistent() -> None:
         assert np.all(u >= scale.low - 1e-9) and np.all(u <= scale.high + 1e-9)
         np.testing.assert_allclose(scale.to_physical(sh["action_applied"]), u, atol=1e-5)
         assert "cost" in info
-        assert ("iris_A" in sh and "xbar" in sh) or sh["status"] == "infeasible"
+        cert = sh["certificate"]
+        assert cert.iris_A.shape == (cert.iris_b.size, 2)
+        assert cert.xbar is not None or sh["status"] == "infeasible"
         if sh["intervened"]:
             assert sh["correction"] > 1e-3
     assert any(i["shield"]["status"] == "ok" for i in infos)
@@ -73,6 +75,7 @@ def test_invalid_actions_are_replaced_and_flagged(bad: np.ndarray) -> None:
     _, _, _, _, info = env.step(bad)
     sh = info["shield"]
     assert sh["invalid_action"] and sh["intervened"]
+    assert sh["u_policy"].shape == (2,) and np.all(np.isnan(sh["u_policy"]))
     assert np.all(np.isfinite(sh["u_applied"]))
     scale = cast(SafeTubeEnv, env.unwrapped).action_scale
     assert np.all(sh["u_applied"] >= scale.low) and np.all(sh["u_applied"] <= scale.high)
@@ -127,8 +130,15 @@ def test_shield_in_sb3_make_vec_env_and_gym_vector_env() -> None:
         [lambda: TubeMPCShield(gym.make("SafeTube-Curve-v0", noise="paper")) for _ in range(2)]
     )
     genv.reset(seed=0)
-    _, _, _, _, vinfos = genv.step(np.tile([1.0, 0.0], (2, 1)).astype(np.float32))
-    assert "shield" in vinfos
+    differ = False
+    for _ in range(10):
+        _, _, _, _, vinfos = genv.step(np.tile([1.0, 0.0], (2, 1)).astype(np.float32))
+        certs = vinfos["shield"]["certificate"]
+        assert certs.dtype == object and certs.shape == (2,)
+        differ |= certs[0].iris_b.size != certs[1].iris_b.size
+        assert vinfos["shield"]["u_applied"].shape == (2, 2)
+    # the case that broke the batching of separate arrays: regions with different face counts
+    assert differ, "the two envs' IRIS regions had equal face counts: the test misses its case"
     genv.close()
 
 

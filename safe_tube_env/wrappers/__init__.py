@@ -1,6 +1,7 @@
 """The safety shield: ``TubeMPCShield`` (a Gymnasium wrapper) over the pure ``SafetyFilter``."""
 
 from safe_tube_env.wrappers.safety_filter import (
+    Certificate,
     FilterResult,
     SafetyFilter,
     ShieldConfig,
@@ -9,6 +10,7 @@ from safe_tube_env.wrappers.safety_filter import (
 from safe_tube_env.wrappers.shield import TubeMPCShield, draw_certificate
 
 __all__ = [
+    "Certificate",
     "FilterResult",
     "SafetyFilter",
     "ShieldConfig",

@@ -303,6 +303,40 @@ class Trajectory:
         return self.t0 + self.dt * (len(self.states) - 1)
 
 
+@dataclass(frozen=True)
+class Certificate:
+    """What one filter step certified (DESIGN §4), as one object.
+
+    One object rather than separate arrays so that vectorized envs can batch ``info["shield"]``:
+    the IRIS region's face count and the tube's generator count change from step to step, and
+    Gymnasium's vector envs assume a fixed shape for every array in ``info`` (an object is kept
+    per env instead).
+
+    Attributes
+    ----------
+    iris_A, iris_b : ndarray, shape (f, 2) and (f,)
+        The IRIS region ``{p : A p <= b}``, m.
+    Z_center, Z_generators : ndarray, shape (4,) and (4, g), or None
+        The tube cross-section ``Z`` (zonotope, in the MPC's error coordinates; ``None`` without
+        an MPC solution).
+    xbar : ndarray, shape (N + 1, 4), or None
+        The nominal plan.
+    ubar : ndarray, shape (N, 2), or None
+        The nominal inputs.
+    W_lo, W_hi : ndarray, shape (4,), or None
+        The disturbance box used (``None`` for the nominal filter).
+    """
+
+    iris_A: FloatArray
+    iris_b: FloatArray
+    Z_center: FloatArray | None = None
+    Z_generators: FloatArray | None = None
+    xbar: FloatArray | None = None
+    ubar: FloatArray | None = None
+    W_lo: FloatArray | None = None
+    W_hi: FloatArray | None = None
+
+
 @dataclass
 class FilterResult:
     """What one filter step decided.
@@ -355,7 +389,7 @@ class FilterResult:
     W: DisturbanceBound | None = None
     x_ref: FloatArray | None = None
 
-    def certificate(self) -> dict[str, Any]:
+    def certificate(self) -> Certificate:
         """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""
         cert: dict[str, Any] = {"iris_A": self.iris_A, "iris_b": self.iris_b}
         if self.mpc is not None:
@@ -366,7 +400,7 @@ class FilterResult:
         if self.W is not None:
             cert["W_lo"] = self.W.lo
             cert["W_hi"] = self.W.hi
-        return cert
+        return Certificate(**cert)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -72,10 +72,12 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
 
     Notes
     -----
-    ``info["shield"]`` holds ``u_policy`` and ``u_applied`` (physical), ``intervened``,
-    ``correction`` (``|u_applied - u_policy|`` in normalized units), ``status``, ``reason``,
-    ``invalid_action``, ``solve_time_s``, ``timings`` and the step's certificate (IRIS ``A, b``,
-    the tube cross-section ``Z``, the nominal plan ``xbar`` and the ``W`` used). With
+    ``info["shield"]`` holds ``u_policy`` (NaN for an invalid action) and ``u_applied``
+    (physical), ``intervened``, ``correction`` (``|u_applied - u_policy|`` in normalized units),
+    ``status``, ``reason``, ``invalid_action``, ``solve_time_s``, ``timings`` and the step's
+    ``certificate`` (a :class:`~safe_tube_env.wrappers.safety_filter.Certificate`: IRIS ``A, b``,
+    the tube cross-section ``Z``, the nominal plan ``xbar`` and the ``W`` used). Every array in
+    it has the same shape at every step, so Gymnasium's vector envs can batch it. With
     ``config.correction_penalty > 0`` the reward is reduced by that weight times
     ``correction²``.
     """
@@ -138,7 +140,7 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
             correction = float("nan")
         intervened = (not valid) or correction > 1e-3
         shield_info: dict[str, Any] = {
-            "u_policy": u_policy,
+            "u_policy": u_policy if u_policy is not None else np.full(2, np.nan),
             "u_applied": u.copy(),
             "action_applied": applied.astype(np.float32),
             "intervened": bool(intervened),
@@ -148,7 +150,7 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
             "invalid_action": bool(result.invalid_action),
             "solve_time_s": float(result.timings.get("total", np.nan)),
             "timings": dict(result.timings),
-            **result.certificate(),
+            "certificate": result.certificate(),
         }
         info["shield"] = shield_info
         if self.config.correction_penalty > 0.0 and valid:
