@@ -92,6 +92,7 @@ from numpy.typing import ArrayLike, NDArray
 
 if TYPE_CHECKING:  # runtime import would be circular (perception -> planning -> prediction)
     from safe_tube_env.perception import PerceivedObstacle
+    from safe_tube_env.planning.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -767,6 +768,21 @@ def reachable_polygons(
     return out.reshape(n_steps, n * m, 4, 2), owner
 
 
+def _lane_window(lane: ReferenceLine, state: FloatArray, r: float) -> tuple[float, float, float]:
+    """Arc length ``s0`` of a car's perceived position on its lane, ``|d0| + r`` and ``kappa_hi``.
+
+    ``kappa_hi`` is the largest ``|kappa|`` of the lane's pieces meeting ``s0 -+ (2 r + 1 m)``:
+    within ``r`` of the position (at lateral offset up to ``|d0| + r``) the arc length moves by at
+    most ``r / (1 - kappa_hi (|d0| + r)) <= 2 r`` while ``kappa_hi (|d0| + r) <= 1/2``.
+    """
+    s_arr, d_arr = lane.to_frenet(np.asarray(state[:2], dtype=float))
+    s0 = float(s_arr)
+    reach = 2.0 * r + 1.0
+    meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
+    kappa = np.abs(lane._kappa[meet])
+    return s0, abs(float(d_arr)) + r, float(kappa.max()) if kappa.size else 0.0
+
+
 def lane_heading_bounds(
     obstacles: Sequence[PerceivedObstacle], config: PredictionConfig
 ) -> tuple[FloatArray, FloatArray]:
@@ -799,13 +815,8 @@ def lane_heading_bounds(
         lane = o.lane
         if lane is None:
             continue
-        s_arr, d_arr = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
-        s0, d_abs = float(s_arr), abs(float(d_arr)) + e_p
-        # curvature near s0 (a window of 2 e_p + 1 m covers r_s while kappa d_abs <= 1/2)
-        reach = 2.0 * e_p + 1.0
-        meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
-        kappa = np.abs(lane._kappa[meet])
-        k_hi = float(kappa.max()) if kappa.size else 0.0
+        # curvature near s0 (the window of 2 e_p + 1 m covers r_s while kappa d_abs <= 1/2)
+        s0, d_abs, k_hi = _lane_window(lane, o.state, e_p)
         if k_hi * d_abs > 0.5:
             continue
         r_s = e_p / (1.0 - k_hi * d_abs)
@@ -846,12 +857,7 @@ def lane_yaw_rate_bounds(
         v0_hi = max(float(o.state[2]) + unc[2], 0.0)
         v_hi = min(max(config.v_max, v0_hi), v0_hi + max(config.a_max, 0.0) * horizon)
         r = v_hi * horizon + e_p
-        s_arr, d_arr = lane.to_frenet(np.asarray(o.state[:2], dtype=float))
-        s0, d_abs = float(s_arr), abs(float(d_arr)) + r
-        reach = 2.0 * r + 1.0
-        meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
-        kappa = np.abs(lane._kappa[meet])
-        k_hi = float(kappa.max()) if kappa.size else 0.0
+        _, d_abs, k_hi = _lane_window(lane, o.state, r)
         if k_hi * d_abs > 0.5:  # too near the centre of curvature for the bound above
             continue
         out[i] = float(config.lane_yaw_rate) + v_hi * k_hi / (1.0 - k_hi * d_abs)

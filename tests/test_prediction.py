@@ -521,6 +521,38 @@ def test_obstacle_hulls_match_qhull_on_random_points() -> None:
         assert {tuple(p) for p in hull} == {tuple(p) for p in qh}
 
 
+def _assert_lane_following_inside(
+    lane: ReferenceLine,
+    x0: np.ndarray,
+    acc: np.ndarray,
+    extra: np.ndarray,
+    polys: np.ndarray,
+    fine: float,
+) -> None:
+    """Integrate cars that follow ``lane`` (yaw rate ``v kappa_path``) plus ``extra`` rad/s at
+    constant acceleration ``acc`` from ``x0`` (n, 4) for 0.5 s, and assert that every footprint
+    (5 x 2 m) lies in one of the polygons ``polys`` (K, m, 4, 2) of its step, every 10 steps."""
+    n = x0.shape[0]
+    px, py, v, theta = (x0[:, j].copy() for j in range(4))
+    for step in range(1, round(0.5 / fine) + 1):
+        s_c, d_c = lane.to_frenet(np.stack((px, py), axis=-1))
+        kappa = lane.evaluate(s_c)[3]
+        k_path = kappa / (1.0 - kappa * d_c)
+        v_new = np.clip(v + acc * fine, 0.0, None)
+        omega = 0.5 * (v + v_new) * k_path + extra
+        mid = theta + 0.5 * omega * fine
+        step_len = 0.5 * (v + v_new) * fine
+        px, py = px + step_len * np.cos(mid), py + step_len * np.sin(mid)
+        theta, v = theta + omega * fine, v_new
+        k = min(int(np.ceil(step * fine / DT - 1e-9)), 5) - 1
+        if step % 10:
+            continue
+        for q in range(n):
+            corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
+            # by convexity, a rectangle holding the 4 corners holds the footprint
+            assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)
+
+
 def test_lane_yaw_rate_bounds_closed_form() -> None:
     """Straight lane: exactly ``lane_yaw_rate``. Circular lane of radius R: ``lane_yaw_rate +
     v_hi / (R - |d|_window)``, above the lane-following yaw rate ``v / R`` of every reachable
@@ -585,25 +617,7 @@ def test_lane_relative_prediction_is_the_per_car_bound_and_sound_on_a_curve() ->
     x0[: n // 2] = car.state + unc * (rng.integers(0, 2, size=(n // 2, 4)) * 2.0 - 1.0)
     acc = rng.choice([cfg.a_min, cfg.a_max, 0.0], size=n)
     extra = rng.choice([-0.15, 0.15, 0.0], size=n)
-    px, py, v, theta = (x0[:, j].copy() for j in range(4))
-    polys = occ.polygons[:, : cfg.splits]
-    for step in range(1, round(0.5 / fine) + 1):
-        s_c, d_c = ring.to_frenet(np.stack((px, py), axis=-1))
-        kappa = ring.evaluate(s_c)[3]
-        k_path = kappa / (1.0 - kappa * d_c)
-        v_new = np.clip(v + acc * fine, 0.0, None)
-        omega = 0.5 * (v + v_new) * k_path + extra
-        mid = theta + 0.5 * omega * fine
-        step_len = 0.5 * (v + v_new) * fine
-        px, py = px + step_len * np.cos(mid), py + step_len * np.sin(mid)
-        theta, v = theta + omega * fine, v_new
-        k = min(int(np.ceil(step * fine / DT - 1e-9)), 5) - 1
-        if step % 10:
-            continue
-        for q in range(n):
-            corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
-            # by convexity, a rectangle holding the 4 corners holds the footprint
-            assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)
+    _assert_lane_following_inside(ring, x0, acc, extra, occ.polygons[:, : cfg.splits], fine)
 
 
 def test_lane_heading_bounds_closed_form() -> None:
@@ -687,21 +701,4 @@ def test_lane_heading_prediction_is_sound_on_a_curve_and_tighter() -> None:
     assert np.mean(np.abs(x0[:, 3] - th_lane) > eps - 1e-9) > 0.2  # the model's extremes
     acc = rng.choice([cfg.a_min, cfg.a_max, 0.0], size=n)
     extra = rng.choice([-yaw, yaw, 0.0], size=n)
-    px, py, v, theta = (x0[:, j].copy() for j in range(4))
-    polys = occ.polygons
-    for step in range(1, round(0.5 / fine) + 1):
-        s_c, d_c = ring.to_frenet(np.stack((px, py), axis=-1))
-        kappa = ring.evaluate(s_c)[3]
-        k_path = kappa / (1.0 - kappa * d_c)
-        v_new = np.clip(v + acc * fine, 0.0, None)
-        omega = 0.5 * (v + v_new) * k_path + extra
-        mid = theta + 0.5 * omega * fine
-        step_len = 0.5 * (v + v_new) * fine
-        px, py = px + step_len * np.cos(mid), py + step_len * np.sin(mid)
-        theta, v = theta + omega * fine, v_new
-        k = min(int(np.ceil(step * fine / DT - 1e-9)), 5) - 1
-        if step % 10:
-            continue
-        for q in range(n):
-            corners = rectangle_corners(np.array([px[q], py[q]]), theta[q], 5.0, 2.0)
-            assert any(_inside(corners, poly, tol=1e-6).all() for poly in polys[k]), (step, q)
+    _assert_lane_following_inside(ring, x0, acc, extra, occ.polygons, fine)
