@@ -109,6 +109,17 @@ lane change with a lateral acceleration up to 0.25 v (2.5 m/s² at 10 m/s: a 4 m
 3 s, with a quintic profile); a sharper cut-in is outside the model, as it is for the long-term
 envelope of the backup check, which holds each car in its lane."""
 
+LANE_HEADING_ERROR = 0.06
+"""Default bound of a lane-matched car's heading relative to its lane, rad (the prediction's
+``lane_heading_error`` when ``ShieldConfig.prediction`` is ``None``). The env's traffic (IDM with
+highway-env's lane-following steering, no lane changes) stays within 0.042 rad of its lane's
+heading: the largest of 126,888 samples of every car at every step over 150 random and 60
+paper-scenario episodes (the largest of a car almost at rest, 0.01 m/s; on the curve scenario
+0.027 rad; ``benchmarks/traffic_heading.py``). The perceived heading is
+off by up to ``sensor_accuracy[3]`` (0.1 rad at paper noise), so for a car in its lane the lane is
+the sharper source: the short-term sets of a slower car in the next lane no longer turn its
+corners toward the ego by the whole perception error."""
+
 BACKUP_MODES: tuple[str, ...] = ("policy", "always", "never")
 """The choices of :attr:`ShieldConfig.accelerating_backups`: on the steps with a policy
 command, on every step, on none."""
@@ -132,8 +143,9 @@ class ShieldConfig:
     planner : PlannerConfig
         Frenet planner parameters.
     prediction : PredictionConfig or None
-        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``
-        and ``lane_yaw_rate =`` :data:`LANE_YAW_RATE`.
+        Obstacle model; ``None`` uses the defaults with ``state_uncertainty = sensor_accuracy``,
+        ``lane_yaw_rate =`` :data:`LANE_YAW_RATE` and ``lane_heading_error =``
+        :data:`LANE_HEADING_ERROR`.
     gp : GPConfig
         Disturbance GP parameters.
     iris : IrisOptions
@@ -291,6 +303,40 @@ class Trajectory:
         return self.t0 + self.dt * (len(self.states) - 1)
 
 
+@dataclass(frozen=True)
+class Certificate:
+    """What one filter step certified (DESIGN §4), as one object.
+
+    One object rather than separate arrays so that vectorized envs can batch ``info["shield"]``:
+    the IRIS region's face count and the tube's generator count change from step to step, and
+    Gymnasium's vector envs assume a fixed shape for every array in ``info`` (an object is kept
+    per env instead).
+
+    Attributes
+    ----------
+    iris_A, iris_b : ndarray, shape (f, 2) and (f,)
+        The IRIS region ``{p : A p <= b}``, m.
+    Z_center, Z_generators : ndarray, shape (4,) and (4, g), or None
+        The tube cross-section ``Z`` (zonotope, in the MPC's error coordinates; ``None`` without
+        an MPC solution).
+    xbar : ndarray, shape (N + 1, 4), or None
+        The nominal plan.
+    ubar : ndarray, shape (N, 2), or None
+        The nominal inputs.
+    W_lo, W_hi : ndarray, shape (4,), or None
+        The disturbance box used (``None`` for the nominal filter).
+    """
+
+    iris_A: FloatArray
+    iris_b: FloatArray
+    Z_center: FloatArray | None = None
+    Z_generators: FloatArray | None = None
+    xbar: FloatArray | None = None
+    ubar: FloatArray | None = None
+    W_lo: FloatArray | None = None
+    W_hi: FloatArray | None = None
+
+
 @dataclass
 class FilterResult:
     """What one filter step decided.
@@ -343,7 +389,7 @@ class FilterResult:
     W: DisturbanceBound | None = None
     x_ref: FloatArray | None = None
 
-    def certificate(self) -> dict[str, Any]:
+    def certificate(self) -> Certificate:
         """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""
         cert: dict[str, Any] = {"iris_A": self.iris_A, "iris_b": self.iris_b}
         if self.mpc is not None:
@@ -354,7 +400,7 @@ class FilterResult:
         if self.W is not None:
             cert["W_lo"] = self.W.lo
             cert["W_hi"] = self.W.hi
-        return cert
+        return Certificate(**cert)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -440,7 +486,9 @@ class SafetyFilter:
             config.prediction
             if config.prediction is not None
             else PredictionConfig(
-                state_uncertainty=config.sensor_accuracy, lane_yaw_rate=LANE_YAW_RATE
+                state_uncertainty=config.sensor_accuracy,
+                lane_yaw_rate=LANE_YAW_RATE,
+                lane_heading_error=LANE_HEADING_ERROR,
             )
         )
         # plans the car can follow: the planner's acceleration limits clamped to 90 % of the
