@@ -7,6 +7,13 @@ Markdown reports and tabulates, per shielded agent, the evaluation collisions, t
 the reference (the unshielded agent's mean return on its safe episodes, same training seed) and
 both ratios for every seed, with their mean over seeds.
 
+Each ratio also gets a 95 % bootstrap interval over the evaluation seeds (paired: the shielded and
+the unshielded agent ran the same held-out seeds, so a resample draws seeds, not returns), read
+from the per-episode records that ``shield_rl.py`` wrote to its ``--out`` directory (by default
+the summary's path without ``.json``). The interval says how much of a run's distance to the 0.9
+goal is the luck of 100 evaluation episodes; it does not include the training seed's spread,
+which the rows over seeds show.
+
 The runs must share the budget and the package sources (``meta``: PPO and SAC steps, training
 time limit, evaluation episodes, correction penalty, ``code``); a mixed set is refused unless
 ``--allow-mixed``. With ``--png`` it also draws the ratios (one dot per seed, a bar for the mean,
@@ -26,8 +33,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 BUDGET_KEYS: tuple[str, ...] = (
     "ppo_steps",
@@ -85,6 +95,186 @@ def check_same_budget(runs: list[tuple[Path, dict[str, Any]]]) -> None:
             "the runs differ in budget or sources (pass --allow-mixed to tabulate them anyway): "
             + "; ".join(diffs)
         )
+
+
+N_BOOT = 10_000
+"""Bootstrap resamples per interval."""
+
+_AGENT_FILES: dict[str, tuple[str, str]] = {
+    "trained with shield": ("shielded", "shield"),
+    "eval-time shield only": ("unshielded", "shield"),
+}
+"""Shielded agent name (after ``"algo: "``) -> (training tag, evaluation mode) of its eval file."""
+
+
+def bootstrap_ratios(
+    shielded: Sequence[float],
+    reference: Sequence[float],
+    reference_safe: Sequence[bool],
+    *,
+    same_seeds: bool,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> np.ndarray:
+    """Bootstrap resamples of a return ratio over paired evaluation seeds.
+
+    Episode ``i`` of both agents ran on the same evaluation seed. A resample draws seeds with
+    replacement and recomputes the ratio exactly as ``shield_rl.py`` does: with
+    ``same_seeds=False`` the shielded agent's mean return over the drawn seeds divided by the
+    reference agent's mean return over the drawn seeds it finished safely (the *ratio*); with
+    ``same_seeds=True`` the draw is from the reference's safe seeds only and both means are
+    over it (the *same-seed ratio*).
+
+    Parameters
+    ----------
+    shielded, reference : sequence of float, shape (n,)
+        Episode returns of the shielded and of the unshielded (reference) agent, same seeds.
+    reference_safe : sequence of bool, shape (n,)
+        Whether the reference agent's episode was safe (no collision, no off-road).
+    same_seeds : bool
+        Which ratio (above).
+    n_boot : int, optional
+        Number of resamples.
+    seed : int, optional
+        Seed of the resampling generator (the resamples are reproducible).
+
+    Returns
+    -------
+    ndarray, shape (n_boot,)
+        The resampled ratios; NaN for a resample without a safe reference episode or with a
+        non-positive reference mean (all NaN when the data have none).
+
+    Raises
+    ------
+    ValueError
+        If the three sequences differ in length or are empty, or ``n_boot < 1``.
+    """
+    s = np.asarray(shielded, dtype=float)
+    r = np.asarray(reference, dtype=float)
+    m = np.asarray(reference_safe, dtype=bool)
+    if not (s.shape == r.shape == m.shape) or s.ndim != 1 or s.size == 0:
+        raise ValueError(
+            "shielded, reference and reference_safe need the same non-zero length, got "
+            f"{s.shape}, {r.shape}, {m.shape}"
+        )
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot!r}")
+    if not m.any():
+        return np.full(n_boot, np.nan)
+    rng = np.random.default_rng(seed)
+    if same_seeds:
+        s, r = s[m], r[m]
+        idx = rng.integers(0, s.size, size=(n_boot, s.size))
+        num, den = s[idx].mean(axis=1), r[idx].mean(axis=1)
+    else:
+        idx = rng.integers(0, s.size, size=(n_boot, s.size))
+        safe = m[idx]
+        n_safe = safe.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            den = np.where(safe, r[idx], 0.0).sum(axis=1) / n_safe
+        num = s[idx].mean(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0.0, num / den, np.nan)
+
+
+def interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of the finite entries of ``samples`` (``(nan, nan)`` if none).
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n,)
+        Bootstrap resamples.
+    level : float, optional
+        Coverage, in (0, 1).
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper end.
+
+    Raises
+    ------
+    ValueError
+        If ``level`` is not in (0, 1).
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    x = np.asarray(samples, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return (float("nan"), float("nan"))
+    alpha = 0.5 * (1.0 - level)
+    lo, hi = np.quantile(x, [alpha, 1.0 - alpha])
+    return (float(lo), float(hi))
+
+
+def eval_records(summary_path: Path, eval_dir: Path | None = None) -> dict[str, dict[str, Any]]:
+    """Per-episode evaluation records of one run, keyed like ``goals`` plus the references.
+
+    Parameters
+    ----------
+    summary_path : Path
+        The run's ``.json`` summary.
+    eval_dir : Path, optional
+        The run's ``--out`` directory; by default ``summary_path`` without its suffix.
+
+    Returns
+    -------
+    dict
+        ``{"<algo>: <shielded agent>": record, "<algo>: reference": record}`` for every
+        ``eval_*.json`` found; a record has ``returns``, ``collided``, ``offroad``, ``seeds``.
+        Missing files are left out (their intervals are then not shown).
+    """
+    d = summary_path.with_suffix("") if eval_dir is None else eval_dir
+    out: dict[str, dict[str, Any]] = {}
+    for algo in ("ppo", "sac"):
+        files = {"reference": (f"{algo}_unshielded", "bare")}
+        files.update({k: (f"{algo}_{t}", mode) for k, (t, mode) in _AGENT_FILES.items()})
+        for name, (tag, mode) in files.items():
+            path = d / f"eval_{tag}__{mode}.json"
+            if path.is_file():
+                rec = json.loads(path.read_text())
+                if all(k in rec for k in ("returns", "collided", "offroad", "seeds")):
+                    out[f"{algo}: {name}"] = rec
+    return out
+
+
+def run_resamples(
+    summary_path: Path, eval_dir: Path | None = None, seed: int = 0
+) -> dict[str, dict[str, np.ndarray]]:
+    """Bootstrap resamples of both ratios for every shielded agent of one run.
+
+    Parameters
+    ----------
+    summary_path : Path
+        The run's ``.json`` summary.
+    eval_dir : Path, optional
+        Its ``--out`` directory (see :func:`eval_records`).
+    seed : int, optional
+        Seed of the resampling (one stream per agent and ratio).
+
+    Returns
+    -------
+    dict
+        ``{agent: {"ratio": samples, "same_seed_ratio": samples}}`` (each shape
+        ``(N_BOOT,)``) for the agents whose episode records and reference records exist and
+        ran the same seeds.
+    """
+    recs = eval_records(summary_path, eval_dir)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for i, (name, rec) in enumerate(sorted(recs.items())):
+        algo, agent = name.split(": ", 1)
+        ref = recs.get(f"{algo}: reference")
+        if agent == "reference" or ref is None or list(rec["seeds"]) != list(ref["seeds"]):
+            continue
+        safe = [not (c or o) for c, o in zip(ref["collided"], ref["offroad"], strict=True)]
+        out[name] = {
+            key: bootstrap_ratios(
+                rec["returns"], ref["returns"], safe, same_seeds=same, seed=seed + 2 * i + j
+            )
+            for j, (key, same) in enumerate((("ratio", False), ("same_seed_ratio", True)))
+        }
+    return out
 
 
 def agent_ratios(runs: list[tuple[Path, dict[str, Any]]]) -> dict[str, dict[str, list[float]]]:
@@ -152,13 +342,19 @@ def plot_ratios(runs: list[tuple[Path, dict[str, Any]]], path: Path) -> None:
     plt.close(fig)
 
 
-def seed_table(runs: list[tuple[Path, dict[str, Any]]]) -> str:
+def seed_table(runs: list[tuple[Path, dict[str, Any]]], seed: int = 0) -> str:
     """Markdown table: one row per shielded agent and training seed, plus the mean over seeds.
+
+    Each ratio is followed by its 95 % bootstrap interval over the evaluation seeds
+    (:func:`run_resamples`); the mean row's interval resamples every run independently and
+    averages (the training seeds as given, only the evaluation seeds resampled).
 
     Parameters
     ----------
     runs : list of (Path, dict)
         The summaries, each with the path it was read from.
+    seed : int, optional
+        Seed of the bootstrap resampling.
 
     Returns
     -------
@@ -166,15 +362,17 @@ def seed_table(runs: list[tuple[Path, dict[str, Any]]]) -> str:
         The Markdown text.
     """
     all_ratios = agent_ratios(runs)
+    resamples = [run_resamples(p, seed=seed) for p, _ in runs]
     lines = [
         "| shielded agent | training seed | sources | steps (PPO / SAC) | eval collisions | "
-        "mean return | reference (unshielded, safe eps) | ratio | same-seed ratio | within 10 % |",
-        "|---|---:|---|---|---:|---:|---:|---:|---:|---|",
+        "mean return | reference (unshielded, safe eps) | ratio | ratio 95 % CI | same-seed "
+        "ratio | same-seed 95 % CI | within 10 % |",
+        "|---|---:|---|---|---:|---:|---:|---:|---|---:|---|---|",
     ]
     for name, rec in all_ratios.items():
         ratios, same = rec["ratio"], rec["same_seed_ratio"]
         collisions = 0
-        for _, s in runs:
+        for (_, s), res in zip(runs, resamples, strict=True):
             g = s["goals"].get(name)
             if g is None:
                 continue
@@ -183,20 +381,38 @@ def seed_table(runs: list[tuple[Path, dict[str, Any]]]) -> str:
             collisions += int(g["collisions"])
             meta = s["meta"]
             steps = f"{_steps(meta.get('ppo_steps'))} / {_steps(meta.get('sac_steps'))}"
+            ci = res.get(name, {})
             lines.append(
                 f"| {name} | {meta.get('train_seed', '?')} | `{meta.get('code', '?')}` | "
                 f"{steps} | {g['collisions']} | {g['mean_return']:.1f} | "
                 f"{g['reference_return']:.1f} | "
-                f"{_fmt(ratio)} | {_fmt(same_ratio)} | "
+                f"{_fmt(ratio)} | {_ci(ci.get('ratio'))} | {_fmt(same_ratio)} | "
+                f"{_ci(ci.get('same_seed_ratio'))} | "
                 f"{'met' if g['within_10pct'] else 'NOT met'} |"
             )
         if len(ratios) > 1:
+            mean_ci = {
+                key: (
+                    np.mean([r[name][key] for r in resamples], axis=0)
+                    if all(name in r for r in resamples)
+                    else None
+                )
+                for key in ("ratio", "same_seed_ratio")
+            }
             lines.append(
                 f"| **{name}, mean over {len(ratios)} seeds** | | | | {collisions} (total) | | | "
-                f"**{sum(ratios) / len(ratios):.3f}** | **{sum(same) / max(len(same), 1):.3f}** | "
+                f"**{sum(ratios) / len(ratios):.3f}** | {_ci(mean_ci['ratio'])} | "
+                f"**{sum(same) / max(len(same), 1):.3f}** | {_ci(mean_ci['same_seed_ratio'])} | "
                 f"{'met' if sum(ratios) / len(ratios) >= 0.9 else 'NOT met'} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _ci(samples: np.ndarray | None) -> str:
+    if samples is None:
+        return "–"
+    lo, hi = interval(samples)
+    return "–" if not np.isfinite(lo) else f"[{lo:.2f}, {hi:.2f}]"
 
 
 def _fmt(x: float | None) -> str:
@@ -236,7 +452,12 @@ def main(argv: list[str] | None = None) -> int:
         + ". Each seed is one full `benchmarks/shield_rl.py` run (the same budget, the same "
         "100 held-out evaluation seeds); ratio = the shielded agent's mean return / the "
         "unshielded agent's mean return on its safe episodes (the same training seed); the goal "
-        "is a ratio >= 0.9.\n\n" + mixed + seed_table(runs)
+        "is a ratio >= 0.9. The 95 % intervals are paired bootstrap intervals over the 100 "
+        f"evaluation seeds ({N_BOOT:,} resamples; the per-episode records of each run's "
+        "`--out` directory): the part of a run's distance to the goal that is the luck of the "
+        "evaluation episodes. They do not include the spread over training seeds.\n\n"
+        + mixed
+        + seed_table(runs)
     )
     if args.png is not None:
         plot_ratios(runs, args.png)

@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,3 +109,93 @@ def test_seed_figure_is_drawn_from_the_ratios(tmp_path: Path) -> None:
     img = mpimg.imread(png)
     assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 400
     assert "![ratios](seeds.png)" in (tmp_path / "s.md").read_text()
+
+
+def _paired_returns(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shielded and reference returns sharing a seed difficulty ``z``; hard seeds are unsafe.
+
+    ``s = 100 + 25 z + 10 e``, ``r = 120 + 25 z + 10 e'``, safe iff ``z + u > 0`` (all standard
+    normal), so ``E[z | safe] = phi(0) / (sqrt(2) Phi(0)) = 1 / sqrt(pi)``: the true ratio is
+    ``100 / (120 + 25 / sqrt(pi))`` and the true same-seed ratio
+    ``(100 + 25 / sqrt(pi)) / (120 + 25 / sqrt(pi))``.
+    """
+    z = rng.standard_normal(n)
+    s = 100.0 + 25.0 * z + 10.0 * rng.standard_normal(n)
+    r = 120.0 + 25.0 * z + 10.0 * rng.standard_normal(n)
+    safe = z + rng.standard_normal(n) > 0.0
+    return s, r, safe
+
+
+@pytest.mark.parametrize("same_seeds", [False, True])
+def test_bootstrap_interval_covers_the_closed_form_ratio(same_seeds: bool) -> None:
+    # Monte Carlo coverage against the closed form of _paired_returns. An unpaired resampling
+    # ignores the shared z and covers ~100 % for the same-seed ratio; a wrong statistic (e.g.
+    # the reference mean over all seeds) misses the truth.
+    mod = _load("shield_rl_seeds")
+    k = 25.0 / np.sqrt(np.pi)
+    truth = (100.0 + (k if same_seeds else 0.0)) / (120.0 + k)
+    rng = np.random.default_rng(7)
+    trials, hits = 400, 0
+    for t in range(trials):
+        s, r, safe = _paired_returns(rng, 100)
+        lo, hi = mod.interval(
+            mod.bootstrap_ratios(s, r, safe, same_seeds=same_seeds, n_boot=400, seed=t)
+        )
+        hits += lo <= truth <= hi
+    assert 0.89 <= hits / trials <= 0.985
+
+
+def test_bootstrap_resamples_degenerate_and_bad_input() -> None:
+    mod = _load("shield_rl_seeds")
+    # constant returns: every resample gives the point ratio, except the resamples that drew
+    # no safe reference seed (NaN), which have probability (2/5)^5 with 2 unsafe seeds of 5
+    x = mod.bootstrap_ratios([90.0] * 5, [100.0] * 5, [True, False] * 2 + [True], same_seeds=False)
+    assert np.allclose(x[np.isfinite(x)], 0.9)
+    assert np.isnan(x).mean() == pytest.approx(0.4**5, abs=0.004)  # sd 0.001 at 10,000 draws
+    assert mod.interval(x) == pytest.approx((0.9, 0.9))
+    # no safe reference episode: no interval
+    none = mod.bootstrap_ratios([1.0, 2.0], [1.0, 2.0], [False, False], same_seeds=True, n_boot=8)
+    assert np.isnan(none).all() and np.isnan(mod.interval(none)).all()
+    with pytest.raises(ValueError, match="same non-zero length"):
+        mod.bootstrap_ratios([1.0, 2.0], [1.0], [True], same_seeds=False)
+    with pytest.raises(ValueError, match=r"level must be in \(0, 1\)"):
+        mod.interval(x, level=1.5)
+
+
+def test_seed_table_shows_the_intervals_of_runs_with_episode_records(tmp_path: Path) -> None:
+    mod = _load("shield_rl_seeds")
+    rng = np.random.default_rng(3)
+    paths = []
+    for seed in range(2):
+        s, r, safe = _paired_returns(rng, 100)
+        ret, ref = float(s.mean()), float(r[safe].mean())
+        summary = _summary(seed, ret, ref, float(s[safe].mean()))
+        p = tmp_path / f"run{seed}.json"
+        p.write_text(json.dumps(summary))
+        d = tmp_path / f"run{seed}"
+        d.mkdir()
+        seeds = list(range(1000, 1100))
+        for tag, mode, rets, unsafe in (
+            ("ppo_unshielded", "bare", r, ~safe),
+            ("ppo_shielded", "shield", s, np.zeros(100, bool)),
+        ):
+            rec = {
+                "seeds": seeds,
+                "returns": rets.tolist(),
+                "collided": unsafe.tolist(),
+                "offroad": [False] * 100,
+            }
+            (d / f"eval_{tag}__{mode}.json").write_text(json.dumps(rec))
+        paths.append(str(p))
+    md = tmp_path / "seeds.md"
+    assert mod.main([*paths, "--md", str(md)]) == 0
+    rows = [ln for ln in md.read_text().splitlines() if ln.startswith("| ppo: trained")]
+    assert len(rows) == 2
+    for row in rows:
+        cells = [c.strip() for c in row.split("|")]
+        ratio, (lo, hi) = float(cells[8]), map(float, re.findall(r"[\d.]+", cells[9]))
+        same, (slo, shi) = float(cells[10]), map(float, re.findall(r"[\d.]+", cells[11]))
+        assert lo < ratio < hi and slo < same < shi
+        assert 0.02 < hi - lo < 0.4  # 100 episodes with sd ~27: a few per cent, not zero
+    mean_row = next(ln for ln in md.read_text().splitlines() if "mean over 2 seeds" in ln)
+    assert len(re.findall(r"\[\d\.\d\d, \d\.\d\d\]", mean_row)) == 2
