@@ -737,3 +737,48 @@ def test_plan_rescue_tracks_the_plan_when_the_policy_is_refused_and_no_backup_is
         lead_x = 70.0 + 10.0 * tc - 3.0 * tc * tc
         lead_rect = rectangle_corners(np.array([lead_x, 0.0]), 0.0, 5.0, 2.0)
         assert not polygons_overlap(rectangle_corners(ego[:2], ego[3], 5.0, 2.0), lead_rect)
+
+
+def test_a_follower_in_the_next_lane_is_checked_one_directly_behind_is_not() -> None:
+    """The ego (7.5 m/s) steers into the next lane, where a 15 m/s car follows 8-30 m behind.
+    Whenever the shield keeps a verified backup, that backup (sampled every 10 ms) never meets
+    the follower driving on at its speed in its lane (footprints grown by the position
+    accuracy): moving in front of it is a cut-in, so it is checked; for the near followers the
+    command is refused. The backup check keeps a follower in the next lane and leaves out one
+    directly behind in the ego's own lane (the follower is responsible, RSS)."""
+    road = Road(ReferenceLine([Segment(400.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    e_p = float(np.hypot(0.2, 0.2))
+    ego = np.array([50.0, 1.8, 7.5, 0.24])
+    cmd = np.array([-3.3, 0.45])
+    refused = 0
+    for gap in np.arange(8.0, 31.0, 2.0):
+        follower = PerceivedObstacle(
+            np.array([50.0 - gap, 4.0, 15.0, 0.0]), 5.0, 2.0, road.reference
+        )
+        per = Perception(ego, (follower,), road, 0.0, reference_speed=12.0)
+        filt = _filter()
+        res = filt.project(per, cmd)
+        if res.status == "ok":
+            assert res.backup is not None
+        else:
+            refused += 1
+        if res.status == "infeasible" or res.backup is None:
+            continue
+        backup = res.backup
+        for t in np.arange(backup.t0, backup.t0 + 6.0, 0.01):
+            x = backup.sample(min(t, backup.t_end))
+            ego_rect = rectangle_corners(x[:2], x[3], 5.0 + 2 * e_p, 2.0 + 2 * e_p)
+            f_rect = rectangle_corners(
+                np.array([50.0 - gap + 15.0 * t, 4.0]), 0.0, 5.0 + 2 * e_p, 2.0 + 2 * e_p
+            )
+            assert not polygons_overlap(ego_rect, f_rect), (gap, t)
+    assert refused >= 1
+    # the backup check keeps the next-lane follower and leaves out one directly behind
+    cfg = _filter().planner_config
+    for y_f, kept in ((4.0, 1), (0.3, 0)):
+        f = PerceivedObstacle(np.array([38.0, y_f, 15.0, 0.0]), 5.0, 2.0, road.reference)
+        per = Perception(np.array([50.0, 0.0, 7.5, 0.0]), (f,), road, 0.0, reference_speed=12.0)
+        filt = _filter()
+        occ = predict(per.obstacles, cfg.horizon, cfg.dt, filt.prediction_config)
+        filt._backup_occupancy(per, occ)
+        assert filt._backup_obstacles.n == kept

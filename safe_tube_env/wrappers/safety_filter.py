@@ -37,10 +37,14 @@ footprint points of the first MPC constraint and the front corners of the refere
 The filter reads only the :class:`~safe_tube_env.perception.Perception` and its own past
 commands, never the true state.
 
-Obstacles entirely behind the ego and moving its way (in any lane) are left out of the backup
-check: a car braking in its lane is not at fault when a follower runs into it or cuts into its
-lane from behind (the responsibility convention of RSS); they stay in the prediction used by the
-planner and by IRIS. Cars alongside or ahead, and oncoming or crossing cars, are always checked.
+Obstacles entirely behind the ego, moving its way and directly behind it (their footprints
+overlap sideways in the ego's heading frame) are left out of the backup check: a car braking in
+its lane is not at fault when its follower runs into it (the responsibility convention of RSS);
+they stay in the prediction used by the planner and by IRIS. A car behind in another lane is
+checked: moving into its lane in front of it is a cut-in, the ego's fault (stop 17: a shielded
+SAC agent steered into the next lane in front of an 18 m/s car, and the shield, which had left
+that car out, then braked at the limit in front of it). Cars alongside or ahead, and oncoming or
+crossing cars, are always checked.
 """
 
 from __future__ import annotations
@@ -685,7 +689,7 @@ class SafetyFilter:
         return r
 
     def _backup_occupancy(self, perception: Perception, occ: Occupancy) -> Occupancy:
-        """Occupancy for the backup check: cars behind moving our way dropped, shifted, enveloped.
+        """Occupancy for the backup check: followers directly behind dropped, shifted, enveloped.
 
         The backup starts at ``xbar_1`` (``t = dt``); its sample ``j`` at ``dt + j dt_p`` lies in
         the occupancy interval ``[j dt_p, (j + 1) dt_p]`` when ``dt <= dt_p``, i.e. in step
@@ -701,7 +705,9 @@ class SafetyFilter:
         fwd = np.cos(x[3]) * rel[:, 0] + np.sin(x[3]) * rel[:, 1]
         same_way = np.cos(prep.heading - x[3]) > np.cos(np.pi / 4)
         behind = fwd < -(0.5 * perception.ego_length + prep.half_l)
-        keep = ~(behind & same_way)
+        lat = -np.sin(x[3]) * rel[:, 0] + np.cos(x[3]) * rel[:, 1]
+        in_line = np.abs(lat) < 0.5 * perception.ego_width + prep.half_w
+        keep = ~(behind & same_way & in_line)
         dist = np.hypot(rel[:, 0], rel[:, 1])
         self._backup_obstacles = prep.subset(
             np.flatnonzero(keep & self._can_reach(perception, prep, dist, self._rest_window(x)))
