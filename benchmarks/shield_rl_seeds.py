@@ -161,18 +161,13 @@ def bootstrap_ratios(
         raise ValueError(f"n_boot must be >= 1, got {n_boot!r}")
     if not m.any():
         return np.full(n_boot, np.nan)
-    rng = np.random.default_rng(seed)
-    if same_seeds:
-        s, r = s[m], r[m]
-        idx = rng.integers(0, s.size, size=(n_boot, s.size))
-        num, den = s[idx].mean(axis=1), r[idx].mean(axis=1)
-    else:
-        idx = rng.integers(0, s.size, size=(n_boot, s.size))
-        safe = m[idx]
-        n_safe = safe.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            den = np.where(safe, r[idx], 0.0).sum(axis=1) / n_safe
-        num = s[idx].mean(axis=1)
+    if same_seeds:  # the draw is from the safe seeds only: all of them count for the reference
+        s, r, m = s[m], r[m], np.ones(int(m.sum()), dtype=bool)
+    idx = np.random.default_rng(seed).integers(0, s.size, size=(n_boot, s.size))
+    safe = m[idx]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        den = np.where(safe, r[idx], 0.0).sum(axis=1) / safe.sum(axis=1)
+    num = s[idx].mean(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0.0, num / den, np.nan)
 
