@@ -562,10 +562,12 @@ def main() -> None:
     def diagnose_jobs() -> list[dict[str, Any]]:
         jobs = []
         for key, e in sorted(evals.items()):
+            path = args.out / f"diagnose_{key}.json"
             if not e["eval_shield"] or e["collisions"] == 0:
+                if path.exists():  # the replay of an older evaluation's collisions
+                    path.replace(path.with_name(path.name + ".stale"))
                 continue
             seeds = [sd for sd, c in zip(e["seeds"], e["collided"], strict=True) if c]
-            path = args.out / f"diagnose_{key}.json"
             rec = done_record(str(path))
             if rec is not None and [ep["seed"] for ep in rec["episodes"]] == seeds:
                 diagnosis[key] = rec["episodes"]
