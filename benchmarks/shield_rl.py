@@ -58,6 +58,7 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     _setup_worker()
     code = code_fingerprint()
     from safe_tube_env.agents.sb3 import (
+        ExecutedActionCallback,
         SafetyCallback,
         TqdmCallback,
         make_ppo,
@@ -81,8 +82,12 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     model = factory(venv, seed=job["seed"], tensorboard_log=job["tb_dir"])
     safety = SafetyCallback()
     bar = TqdmCallback(safety, desc=f"train {tag}")
+    callbacks: list[Any] = [safety, bar]
+    learn_from = job["learn_from"] if shielded else "agent"
+    if learn_from == "executed":
+        callbacks.append(ExecutedActionCallback())
     t0 = time.perf_counter()
-    model.learn(job["timesteps"], callback=[safety, bar], tb_log_name=tag, progress_bar=False)
+    model.learn(job["timesteps"], callback=callbacks, tb_log_name=tag, progress_bar=False)
     wall = time.perf_counter() - t0
     model.save(job["model_path"])
     ep_rew = [float(e["r"]) for e in model.ep_info_buffer] if model.ep_info_buffer else []
@@ -97,6 +102,7 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
         "n_envs": job["n_envs"],
         "max_episode_steps": job["max_episode_steps"],
         "correction_penalty": job["correction_penalty"] if shielded else 0.0,
+        "learn_from": learn_from,
         "wall_time_s": wall,
         "ms_per_step": 1e3 * wall / max(int(model.num_timesteps), 1),
         "ep_rew_mean_last100": float(sum(ep_rew) / len(ep_rew)) if ep_rew else math.nan,
@@ -122,6 +128,7 @@ def eval_job(job: dict[str, Any]) -> dict[str, Any]:
         job["episodes"],
         shield=job["eval_shield"],
         max_episode_steps=job["max_episode_steps"],
+        seed_offset=job["seed_offset"],
         desc=f"eval {_tag(job['algo'], job['trained_shielded'])} "
         f"{'+shield' if job['eval_shield'] else 'bare'}",
     )
@@ -236,10 +243,17 @@ def report(
         f"{meta['max_episode_steps']} steps ({meta['max_episode_steps'] * 0.05:.0f} s); "
         f"training seed {meta.get('train_seed', '?')}.",
         f"- Shielded training: tube shield (`robust=True`), correction penalty "
-        f"{meta['correction_penalty']} × correction² on the reward; evaluation shield: "
-        "`ShieldConfig()` defaults (no penalty).",
+        f"{meta['correction_penalty']} × correction² on the reward; "
+        + (
+            "PPO learns from the executed (shielded) action (`ExecutedActionCallback`); "
+            if meta.get("ppo_learn_from", "agent") == "executed"
+            else "the agents learn from their own actions; "
+        )
+        + "evaluation shield: `ShieldConfig()` defaults (no penalty).",
         f"- Evaluation: {meta['eval_episodes']} episodes per agent and mode, seeds "
-        f"{meta['eval_seeds'][0]}–{meta['eval_seeds'][1]} (held out), deterministic actions, "
+        f"{meta['eval_seeds'][0]}–{meta['eval_seeds'][1]} "
+        + ("(held out), " if meta.get("eval_held_out", True) else "(validation, not held out), ")
+        + "deterministic actions, "
         + (
             "full scenario length (12–15 s)."
             if meta["eval_max_steps"] is None
@@ -292,7 +306,9 @@ def report(
             )
     lines += [
         "",
-        "## Evaluation (held-out seeds)",
+        "## Evaluation ("
+        + ("held-out" if meta.get("eval_held_out", True) else "validation")
+        + " seeds)",
         "",
         "Return = sum of the env's rewards per episode (progress − lane − comfort, −50 on a "
         "collision, −20 off-road). Safe = no collision and no off-road. Intervention rate = share "
@@ -477,7 +493,21 @@ def main() -> None:
     ap.add_argument(
         "--eval-max-steps", type=int, default=None, help="evaluation time limit (default: none)"
     )
+    ap.add_argument(
+        "--eval-seed-offset",
+        type=int,
+        default=None,
+        help="first evaluation seed (default EVAL_SEED_OFFSET, the held-out seeds; another "
+        "offset gives validation seeds)",
+    )
     ap.add_argument("--correction-penalty", type=float, default=0.1)
+    ap.add_argument(
+        "--ppo-learn-from",
+        choices=("agent", "executed"),
+        default="agent",
+        help="action the shielded PPO stores: its own sample (the shield is part of the env) or "
+        "the executed one (ExecutedActionCallback)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/shield_rl"))
@@ -498,6 +528,7 @@ def main() -> None:
 
     from safe_tube_env.agents.sb3 import EVAL_SEED_OFFSET
 
+    seed_offset = EVAL_SEED_OFFSET if args.eval_seed_offset is None else args.eval_seed_offset
     args.out.mkdir(parents=True, exist_ok=True)
     (args.runs / "models").mkdir(parents=True, exist_ok=True)
     tb_dir = str(args.runs / "tb")
@@ -517,6 +548,7 @@ def main() -> None:
                 "subproc": args.subproc,
                 "max_episode_steps": args.max_episode_steps,
                 "correction_penalty": args.correction_penalty,
+                "learn_from": args.ppo_learn_from if algo == "ppo" else "agent",
                 "seed": args.seed,
                 "tb_dir": tb_dir,
                 "model_path": str(args.runs / "models" / f"{tag}.zip"),
@@ -535,6 +567,7 @@ def main() -> None:
                     "trained_shielded": tj["shielded"],
                     "eval_shield": ev,
                     "episodes": args.eval_episodes,
+                    "seed_offset": seed_offset,
                     "max_episode_steps": args.eval_max_steps,
                     "model_path": tj["model_path"],
                     "record_path": str(args.out / f"eval_{key}.json"),
@@ -592,7 +625,11 @@ def main() -> None:
         def submit_evals(tag: str) -> None:
             for ej in eval_jobs_for(tag):
                 rec = done_record(ej["record_path"])
-                if rec is not None and rec["n_episodes"] == args.eval_episodes:
+                if (
+                    rec is not None
+                    and rec["n_episodes"] == args.eval_episodes
+                    and rec["seeds"][0] == seed_offset
+                ):
                     evals[ej["key"]] = rec
                 else:
                     pending[pool.submit(eval_job, ej)] = ("eval", ej["key"])
@@ -602,6 +639,8 @@ def main() -> None:
             if (
                 rec is not None
                 and rec.get("requested_timesteps") == tj["timesteps"]
+                and rec.get("learn_from", "agent")
+                == (tj["learn_from"] if tj["shielded"] else "agent")
                 and Path(tj["model_path"]).exists()
             ):
                 trains[tag] = rec
@@ -664,8 +703,10 @@ def main() -> None:
         "max_episode_steps": args.max_episode_steps,
         "eval_episodes": args.eval_episodes,
         "eval_max_steps": args.eval_max_steps,
-        "eval_seeds": [EVAL_SEED_OFFSET, EVAL_SEED_OFFSET + args.eval_episodes - 1],
+        "eval_seeds": [seed_offset, seed_offset + args.eval_episodes - 1],
+        "eval_held_out": seed_offset == EVAL_SEED_OFFSET,
         "correction_penalty": args.correction_penalty,
+        "ppo_learn_from": args.ppo_learn_from,
         "train_seed": args.seed,
         "workers": args.workers,
         "cpus": os.cpu_count(),

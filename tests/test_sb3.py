@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa:
 from safe_tube_env.agents.sb3 import (  # noqa: E402
     EVAL_SEED_OFFSET,
     PPO_DEFAULTS,
+    ExecutedActionCallback,
     SafetyCallback,
     TqdmCallback,
     evaluate_agent,
@@ -189,6 +190,76 @@ def test_factories_merge_overrides() -> None:
     # the defaults are not mutated by overrides
     assert PPO_DEFAULTS["policy_kwargs"]["net_arch"] == [64, 64]
     env.close()
+
+
+class _ActionRecorder(BaseCallback):
+    """Copies, per step, the sampled actions (before any edit), and the shield's executed ones."""
+
+    def __init__(self) -> None:
+        super().__init__(0)
+        self.sampled: list[np.ndarray] = []
+        self.applied: list[np.ndarray] = []
+        self.intervened: list[np.ndarray] = []
+
+    def _on_step(self) -> bool:
+        self.sampled.append(np.array(self.locals["actions"], copy=True))
+        infos = self.locals["infos"]
+        self.applied.append(np.stack([i["shield"]["action_applied"] for i in infos]))
+        self.intervened.append(np.array([i["shield"]["intervened"] for i in infos]))
+        return True
+
+
+def _one_rollout(executed: bool) -> tuple[Any, _ActionRecorder]:
+    """One 64-step rollout of 2 shielded envs (128 timesteps), frozen policy (learning rate 0)."""
+    venv = make_train_env(2, shielded=True, max_episode_steps=40, seed=5, subprocess=False)
+    model = make_ppo(venv, seed=1, n_steps=64, batch_size=64, n_epochs=1, learning_rate=0.0)
+    rec = _ActionRecorder()
+    # the recorder runs first and sees the policy's own samples
+    callbacks: list[BaseCallback] = [rec] + ([ExecutedActionCallback()] if executed else [])
+    model.learn(128, callback=callbacks)  # one rollout
+    venv.close()
+    return model, rec
+
+
+@pytest.mark.parametrize("executed", [False, True])
+def test_executed_action_callback_fills_the_buffer_with_the_shield_action(executed: bool) -> None:
+    model, rec = _one_rollout(executed)
+    buf = model.rollout_buffer  # the one rollout, unchanged by train()
+    assert len(rec.sampled) == buf.buffer_size == 64
+    sampled = np.stack(rec.sampled)  # (64 steps, 2 envs, 2)
+    applied = np.stack(rec.applied)
+    hit = np.stack(rec.intervened)
+    assert 0 < hit.sum() < hit.size  # the untrained policy is corrected, not always
+    # train() flattened the buffer env-major: row e * 64 + t is env e at step t
+    assert buf.generator_ready
+    stored = buf.actions.reshape(2, 64, 2).transpose(1, 0, 2)
+    if executed:
+        np.testing.assert_allclose(stored[hit], applied[hit], atol=1e-6)
+    else:
+        assert np.abs(stored[hit] - applied[hit]).max() > 1e-2
+        np.testing.assert_allclose(stored[hit], sampled[hit], atol=1e-6)
+    # steps without an intervention keep the sample, which the shield executed (clipped)
+    np.testing.assert_allclose(stored[~hit], sampled[~hit], atol=1e-6)
+    np.testing.assert_allclose(np.clip(sampled[~hit], -1, 1), applied[~hit], atol=1e-3)
+    # the stored log-probabilities are those of the stored actions under the acting policy
+    # (learning rate 0: the policy that acted is the current one); a Gaussian closed form
+    obs = torch.as_tensor(buf.observations.reshape(-1, buf.observations.shape[-1]))
+    with torch.no_grad():
+        dist = model.policy.get_distribution(obs).distribution
+        mean = dist.mean.numpy()
+        std = dist.stddev.numpy()
+    a = buf.actions.reshape(-1, 2)
+    logp = (-0.5 * ((a - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)).sum(axis=1)
+    np.testing.assert_allclose(buf.log_probs.reshape(-1), logp, rtol=1e-5, atol=1e-4)
+
+
+def test_executed_action_callback_refuses_wrong_use() -> None:
+    venv = make_train_env(1, shielded=False, max_episode_steps=20, subprocess=False)
+    with pytest.raises(RuntimeError, match="shielded envs"):
+        make_ppo(venv, n_steps=16, batch_size=16).learn(16, callback=ExecutedActionCallback())
+    with pytest.raises(TypeError, match="on-policy"):
+        make_sac(venv, learning_starts=1).learn(4, callback=ExecutedActionCallback())
+    venv.close()
 
 
 # ----------------------------------------------------------------------------- slow (real runs)

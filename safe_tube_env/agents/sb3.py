@@ -15,7 +15,8 @@ Needs the ``rl`` extra (``torch``, ``stable-baselines3``, ``tensorboard``)::
 *Shielded training* puts :class:`~safe_tube_env.wrappers.TubeMPCShield` inside every env of the
 vector env (``make_vec_env(..., wrapper_class=TubeMPCShield)``): the agent's action is projected
 before the car executes it, and the algorithm stores the agent's own action (the shield is part
-of the environment it learns). *Shield at evaluation time only* is :func:`evaluate_agent` with
+of the environment it learns); with :class:`ExecutedActionCallback` PPO stores the executed
+action instead. *Shield at evaluation time only* is :func:`evaluate_agent` with
 ``shield=True`` on an agent trained without it.
 
 Seeds: the training envs of :func:`make_train_env` are seeded ``seed, seed + 1, ...`` at their
@@ -39,6 +40,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import safe_tube_env  # noqa: F401  (registers the envs)
@@ -50,6 +52,7 @@ __all__ = [
     "PPO_DEFAULTS",
     "SAC_DEFAULTS",
     "EvalResult",
+    "ExecutedActionCallback",
     "SafetyCallback",
     "SafetyCounts",
     "TqdmCallback",
@@ -420,6 +423,106 @@ class SafetyCallback(BaseCallback):
     def summary(self) -> dict[str, Any]:
         """The cumulative counts as a dict (see :class:`SafetyCounts`)."""
         return self.counts.as_dict()
+
+
+class ExecutedActionCallback(BaseCallback):
+    """Make PPO (or A2C) learn from the action the shield executed instead of its own sample.
+
+    By default a shielded on-policy agent stores its own sampled action ``a`` in the rollout
+    buffer: the shield is part of the environment it learns, and the return of a corrected step
+    is credited to ``a``. With this callback, at every step where the shield intervened the
+    stored action is replaced by the executed one ``a' = info["shield"]["action_applied"]``
+    (normalized) and its log-probability by ``log pi_old(a' | s)`` under the policy that acted,
+    so the PPO ratio ``pi(a' | s) / pi_old(a' | s)`` moves the policy towards the safe action
+    (post-posed shielding updates the agent with the executed action: Alshiekh et al., *Safe
+    reinforcement learning via shielding*, AAAI 2018). Steps without an intervention, and steps
+    with an invalid action, keep the sample, as without the callback.
+
+    It edits the rollout's arrays in place: SB3 2.x's ``collect_rollouts`` calls the callbacks
+    after ``env.step`` and before ``rollout_buffer.add`` with the same ``actions`` array and
+    ``log_probs`` tensor (``tests/test_sb3.py`` checks that the buffer receives the edit).
+
+    Parameters
+    ----------
+    verbose : int
+        SB3 callback verbosity.
+
+    Raises
+    ------
+    TypeError
+        At the start of training, if the model is not an on-policy algorithm (PPO, A2C) with a
+        ``Box`` action space.
+    RuntimeError
+        At a step whose info carries no ``"shield"`` entry (the envs must be shielded, e.g.
+        ``make_train_env(shielded=True)``).
+    """
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.replaced = 0
+        self.steps = 0
+
+    def _on_training_start(self) -> None:
+        from gymnasium import spaces
+        from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+        if not isinstance(self.model, OnPolicyAlgorithm):
+            raise TypeError(
+                "ExecutedActionCallback works with on-policy algorithms (PPO, A2C), got "
+                f"{type(self.model).__name__}"
+            )
+        policy = self.model.policy
+        if (
+            not isinstance(self.model.action_space, spaces.Box)
+            or not isinstance(policy, ActorCriticPolicy)
+            or policy.squash_output
+        ):
+            raise TypeError(
+                "ExecutedActionCallback needs an actor-critic policy on a Box action space "
+                "without squashed output"
+            )
+
+    def _on_step(self) -> bool:
+        import torch as th
+
+        infos: Sequence[dict[str, Any]] = self.locals["infos"]
+        actions = self.locals.get("actions")
+        log_probs = self.locals.get("log_probs")
+        obs_tensor = self.locals.get("obs_tensor")
+        if (
+            not isinstance(actions, np.ndarray)
+            or not isinstance(log_probs, th.Tensor)
+            or obs_tensor is None
+        ):
+            raise RuntimeError(
+                "ExecutedActionCallback: the rollout's 'actions', 'log_probs', 'obs_tensor' are "
+                "not where SB3 2.x keeps them; this stable-baselines3 version is not supported"
+            )
+        self.steps += len(infos)
+        rows: list[int] = []
+        for i, info in enumerate(infos):
+            sh = info.get("shield")
+            if sh is None:
+                raise RuntimeError(
+                    "ExecutedActionCallback needs shielded envs (TubeMPCShield): the step's info "
+                    "has no 'shield' entry"
+                )
+            if bool(sh["intervened"]) and not bool(sh["invalid_action"]):
+                actions[i] = np.asarray(sh["action_applied"], dtype=actions.dtype)
+                rows.append(i)
+        if rows:
+            policy = self.model.policy
+            assert isinstance(policy, ActorCriticPolicy)  # checked at the start of training
+            with th.no_grad():
+                act_t = th.as_tensor(actions, device=log_probs.device)
+                _, new_lp, _ = policy.evaluate_actions(obs_tensor, act_t)
+            idx = th.as_tensor(rows, device=log_probs.device)
+            log_probs[idx] = new_lp.reshape(log_probs.shape)[idx].to(log_probs.dtype)
+            self.replaced += len(rows)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("safety/executed_action_share", self.replaced / max(self.steps, 1))
 
 
 class TqdmCallback(BaseCallback):
