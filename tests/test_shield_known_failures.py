@@ -1,12 +1,16 @@
 """Known shield failures, replayed from recorded policy actions (no torch needed).
 
-``tests/data/shield_crossing_failures.json`` holds the deterministic actions of three PPO agents
-on validation seed 2000019 of ``SafeTube-Random-v0`` (paper noise): a crossing where the agents
-approach at 12-14 m/s while a car crosses at a constant 6.5 m/s. Through ``TubeMPCShield`` each
-episode ends in a collision (README, *Where the shield still fails*): the committed backup is
-lost (re-verified with a weaker deceleration as the GP's W grows under hard braking, or no
-longer trackable by the tube MPC), then both braking at the limit and continuing the pass meet
-the predicted occupancy, and the last resort brakes into the crossing car's path.
+``tests/data/shield_known_failures.json`` holds the deterministic actions of SB3 agents on
+validation seeds of ``SafeTube-Random-v0`` (paper noise) whose shielded episodes end in a
+collision (README, *Where the shield still fails*):
+
+* seed 2000019, three PPO agents: a crossing the agents approach at 12-14 m/s while a car crosses
+  at a constant 6.5 m/s; the committed backup is lost (re-verified with a weaker deceleration as
+  the GP's W grows under hard braking, or no longer trackable because a next-lane follower's
+  horizon hull cuts the IRIS region behind the ego), and the last resort brakes into the
+  crossing car's path;
+* seed 2000033, a SAC agent with the shield added at evaluation: on a curved road the ego comes
+  to a stop and a following IDM car runs into it.
 
 The episodes are deterministic, so replaying the recorded actions open loop reproduces them
 exactly (at the recorded times). The test is a strict ``xfail``: it fails as soon as the shield
@@ -26,17 +30,19 @@ import pytest
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.wrappers import TubeMPCShield
 
-DATA = Path(__file__).parent / "data" / "shield_crossing_failures.json"
+DATA = Path(__file__).parent / "data" / "shield_known_failures.json"
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
 EPISODES = RECORD["episodes"]
-IDS = [e["agent"].split(",")[0].replace(" ", "-") + f"-{i}" for i, e in enumerate(EPISODES)]
+IDS = [
+    e["agent"].split(",")[0].replace(" ", "-") + f"-{e['seed']}-{i}" for i, e in enumerate(EPISODES)
+]
 
 
-def _replay(actions: list[list[float]]) -> tuple[bool, float]:
+def _replay(seed: int, actions: list[list[float]]) -> tuple[bool, float]:
     """(collision, time of the last step in s) of the actions replayed through the shield."""
     env = TubeMPCShield(gym.make(RECORD["env_id"], noise=RECORD["noise"]))
     try:
-        env.reset(seed=int(RECORD["seed"]))
+        env.reset(seed=seed)
         collided, t = False, 0.0
         for a in actions:
             _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
@@ -52,9 +58,9 @@ def _replay(actions: list[list[float]]) -> tuple[bool, float]:
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="known shield failure at a crossing (README: Where the shield still fails)",
+    reason="known shield failure (README: Where the shield still fails)",
 )
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
-def test_shield_avoids_the_crossing_collision(episode: dict[str, Any]) -> None:
-    collided, t = _replay(episode["actions"])
+def test_shield_avoids_the_recorded_collision(episode: dict[str, Any]) -> None:
+    collided, t = _replay(int(episode["seed"]), episode["actions"])
     assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
