@@ -83,7 +83,7 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     safety = SafetyCallback()
     bar = TqdmCallback(safety, desc=f"train {tag}")
     callbacks: list[Any] = [safety, bar]
-    learn_from = job["learn_from"] if shielded else "agent"
+    learn_from = job["learn_from"]
     if learn_from == "executed":
         callbacks.append(ExecutedActionCallback())
     t0 = time.perf_counter()
@@ -548,7 +548,8 @@ def main() -> None:
                 "subproc": args.subproc,
                 "max_episode_steps": args.max_episode_steps,
                 "correction_penalty": args.correction_penalty,
-                "learn_from": args.ppo_learn_from if algo == "ppo" else "agent",
+                # the action the agent learns from (only the shielded PPO has a choice)
+                "learn_from": args.ppo_learn_from if algo == "ppo" and shielded else "agent",
                 "seed": args.seed,
                 "tb_dir": tb_dir,
                 "model_path": str(args.runs / "models" / f"{tag}.zip"),
@@ -639,8 +640,7 @@ def main() -> None:
             if (
                 rec is not None
                 and rec.get("requested_timesteps") == tj["timesteps"]
-                and rec.get("learn_from", "agent")
-                == (tj["learn_from"] if tj["shielded"] else "agent")
+                and rec.get("learn_from", "agent") == tj["learn_from"]
                 and Path(tj["model_path"]).exists()
             ):
                 trains[tag] = rec
