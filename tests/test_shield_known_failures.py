@@ -49,12 +49,21 @@ def _replay(actions: list[list[float]]) -> tuple[bool, float]:
         env.close()
 
 
-@pytest.mark.xfail(
+# episode 0 is avoided since the committed backup is re-verified at its own deceleration;
+# episodes 1 and 2 still collide: the tube MPC becomes infeasible at 14.3 m/s (the IRIS region
+# ahead is cut short by the crossing car's sets) while the committed pass is still verified
+_KNOWN = pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
     reason="known shield failure at a crossing (README: Where the shield still fails)",
 )
-@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+CASES = [
+    pytest.param(e, id=i, marks=() if k == 0 else (_KNOWN,))
+    for k, (e, i) in enumerate(zip(EPISODES, IDS, strict=True))
+]
+
+
+@pytest.mark.parametrize("episode", CASES)
 def test_shield_avoids_the_crossing_collision(episode: dict[str, Any]) -> None:
     collided, t = _replay(episode["actions"])
     assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"

@@ -534,6 +534,8 @@ class SafetyFilter:
         self._a_pass = 0.9 * float(self.u_high[0])  # accelerating backups (see _update_brake)
         self._accel_backups = False  # whether this step tries the accelerating backups
         self._backup_cruise_accel = 0.0  # acceleration of the committed backup's first phase
+        # deceleration the committed backup was planned with (None: the last resort's braking)
+        self._backup_a_brake: float | None = None
         self._last_x_ref: FloatArray | None = None
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
         self._backup_obstacles: PreparedObstacles = PreparedObstacles.from_obstacles([])
@@ -792,7 +794,9 @@ class SafetyFilter:
         r_ob = 1.2 * (travel + e_p + prep.half_l) + prep.half_w + e_p + 2.0
         return np.asarray(dist <= r_ego + r_ob)
 
-    def _rest_is_clear(self, perception: Perception, plan: Plan, margin: float) -> bool:
+    def _rest_is_clear(
+        self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
+    ) -> bool:
         """Whether the backup's rest pose stays clear until ``rest_horizon`` (DESIGN §5).
 
         A braking backup ends at standstill; a car whose path crosses the rest pose hits it
@@ -805,7 +809,7 @@ class SafetyFilter:
         if kept.n == 0:
             return True
         v_end = max(float(plan.s_dot[-1]), 0.0)
-        brake = -float(self._a_brake)
+        brake = -float(self._a_brake if a_brake is None else a_brake)
         extra = v_end * v_end / (2.0 * brake) if v_end > 0.0 else 0.0
         t_rest = self.dt + float(plan.t[-1]) + (v_end / brake if v_end > 0.0 else 0.0)
         if v_end > 0.0:
@@ -842,17 +846,21 @@ class SafetyFilter:
         margin: float,
         cruise_time: float = 0.0,
         cruise_accel: float = 0.0,
+        a_brake: float | None = None,
     ) -> tuple[bool, Plan]:
         """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
 
         With ``cruise_accel > 0`` (m/s²) the first phase accelerates instead of keeping speed.
+        ``a_brake`` (m/s², negative) overrides this step's backup deceleration (the
+        re-verification of a committed backup uses the deceleration it was committed with).
 
         The backup brakes at :meth:`_update_brake`'s deceleration, which the (tube) MPC can
         track; it is verified when it is collision-free over the planning horizon (the shifted
         occupancy), the rest of its braking beyond the horizon is clear
         (:meth:`_tail_is_clear`) and its rest pose stays clear (:meth:`_rest_is_clear`).
         """
-        cfg_p = self._braking_config(self._a_brake)
+        a_b = self._a_brake if a_brake is None else float(a_brake)
+        cfg_p = self._braking_config(a_b)
         v = max(float(x_start[2]), 0.0)
         length = perception.ego_length + 2.0 * margin + v * cfg_p.dt  # swept over one step
         width = perception.ego_width + 2.0 * margin
@@ -868,8 +876,8 @@ class SafetyFilter:
         )
         ok = (
             bool(plan.feasible)
-            and self._tail_is_clear(perception, plan, margin)
-            and self._rest_is_clear(perception, plan, margin)
+            and self._tail_is_clear(perception, plan, margin, a_b)
+            and self._rest_is_clear(perception, plan, margin, a_b)
         )
         return ok, plan
 
@@ -896,11 +904,14 @@ class SafetyFilter:
                 self._backup = Trajectory(t_b, self.config.planner.dt, bplan.states())
                 self._backup_brake_time = t_b + cruise
                 self._backup_cruise_accel = accel
+                self._backup_a_brake = self._a_brake
                 self._safe_lane_d = float(bplan.d[-1])
                 return True
         return False
 
-    def _tail_is_clear(self, perception: Perception, plan: Plan, margin: float) -> bool:
+    def _tail_is_clear(
+        self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
+    ) -> bool:
         """Whether a backup that still moves at the horizon's end stays clear until it stops.
 
         Beyond the planning horizon the backup brakes at ``a_brake`` along its final offset
@@ -914,7 +925,7 @@ class SafetyFilter:
         v_end = max(float(plan.s_dot[-1]), 0.0)
         if kept.n == 0 or v_end <= 0.0:
             return True
-        brake = -float(self._a_brake)
+        brake = -float(self._a_brake if a_brake is None else a_brake)
         t_a = self.dt + float(plan.t[-1])
         dist = v_end * v_end / (2.0 * brake)
         n = max(1, int(np.ceil(dist / 4.0)))
@@ -1284,6 +1295,14 @@ class SafetyFilter:
             # the braking) against the new prediction
             j = min(1, len(states) - 1)
             cruise = max(self._backup_brake_time - (now + t_rel[j]), 0.0)
+            # at the deceleration it was committed with, unless this step's is stronger: a tube
+            # that widened since (W grows while the car brakes hard) would otherwise re-plan a
+            # longer stop and drop a backup that is still clear; whether the car can still track
+            # it is the MPC solve's decision below. The obstacles kept for the check reach at
+            # least as far (they are selected with this step's, weaker, deceleration).
+            a_ver = self._a_brake
+            if self._backup_a_brake is not None:
+                a_ver = min(a_ver, self._backup_a_brake)
             verified, rplan = self._verify_backup(
                 perception,
                 states[j],
@@ -1291,6 +1310,7 @@ class SafetyFilter:
                 margin,
                 cruise_time=cruise,
                 cruise_accel=self._backup_cruise_accel if cruise > 0.0 else 0.0,
+                a_brake=a_ver,
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
@@ -1306,35 +1326,44 @@ class SafetyFilter:
                     ),
                 )
         if not verified:
-            # the car brakes at the actuator limit; the same braking from the current perceived
-            # state is kept as the backup that is re-verified next step (a gentler plan would
-            # run ahead of the car and leave a reference the MPC cannot reach)
-            fresh = emergency_stop_plan(
-                self._frenet(perception, x),
-                perception.road,
-                self._braking_config(float(self.u_low[0])),
-            )
-            states = fresh.states()
-            self._backup = self._shifted(now, states)
-            self._backup_brake_time = now
-            self._backup_cruise_accel = 0.0
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
+            self._commit_braking(perception, x)
             return sol, "infeasible", "no verified backup: maximum braking in lane"
         assert backup is not None
         x_ref = self._reference(t_rel, states, x_nom)
         sol = self._solve(mpc, x, x_ref, X_c, W, None)
         if sol.status != "ok":
-            # the MPC's own fallback would replay the refused candidate's plan: brake instead
+            # the MPC's own fallback would replay the refused candidate's plan: brake instead,
+            # and commit that braking: the car leaves the old backup (a pass, say), whose
+            # re-verification from its own states would no longer say anything about the car
+            # (a car braking off an accelerating pass resumed it late and lost it in front of
+            # the crossing lane: validation seed 2000019, tests/test_shield_known_failures.py)
             sol = replace(sol, u=self._braking_input(perception, x), status="infeasible")
-            verified = False
+            self._commit_braking(perception, x)
+            return sol, "infeasible", "backup not trackable: maximum braking in lane"
         self._backup = Trajectory(
             now + self.dt,
             self.config.planner.dt,
             backup.sample(now + self.dt + self.config.planner.dt * np.arange(len(states))),
         )
-        if not verified:
-            return sol, "infeasible", "backup not trackable: maximum braking in lane"
         return sol, "fallback", "candidate refused: its backup is not verified; tracking the backup"
+
+    def _commit_braking(self, perception: Perception, x: FloatArray) -> None:
+        """Commit braking at the actuator limit from the perceived state ``x`` as the backup.
+
+        The car brakes at the limit (the last resort); the same braking is kept as the backup
+        that is re-verified next step (a gentler plan would run ahead of the car and leave a
+        reference the MPC cannot reach).
+        """
+        fresh = emergency_stop_plan(
+            self._frenet(perception, x),
+            perception.road,
+            self._braking_config(float(self.u_low[0])),
+        )
+        self._backup = self._shifted(perception.time, fresh.states())
+        self._backup_brake_time = perception.time
+        self._backup_cruise_accel = 0.0
+        self._backup_a_brake = None
 
     def _shifted(self, now: float, states: FloatArray) -> Trajectory:
         """A plan of ``states`` (planner steps from ``now``) as a backup starting at ``now + dt``.
@@ -1405,6 +1434,7 @@ class SafetyFilter:
         if sol.status != "ok":
             return None
         self._backup = self._shifted(now, states)
+        self._backup_a_brake = self._a_brake
         return replace(sol, status="infeasible")
 
     def _update_brake(self, sol: MPCSolution) -> None:
