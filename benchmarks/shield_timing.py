@@ -7,7 +7,9 @@ the whole step. Every MPC problem the shield solved is recorded and re-solved, i
 with each qpsolvers backend (DAQP, proxsuite cold start, OSQP, Clarabel) through a fresh MPC of
 the same configuration: the QP solve time per backend on the same problems and the agreement of
 the applied input with DAQP's. Last, the step time with the plan rescue on and off
-(``ShieldConfig.plan_rescue``), the two runs of each scenario and seed back to back in this run.
+(``ShieldConfig.plan_rescue``) and with one time-invariant IRIS region against the
+time-windowed faces (``ShieldConfig.iris_windows``), the two runs of each scenario and seed
+back to back in this run.
 
 Usage::
 
@@ -45,16 +47,19 @@ COMPONENTS = (
 )
 
 
-def rescue_cost(steps: int, seeds: int) -> list[str]:
-    """Shield step time with ``plan_rescue`` on and off, same scripted policy, same run.
+def config_cost(
+    steps: int, seeds: int, name: str, values: tuple[Any, Any], count: tuple[str, str] | None
+) -> list[str]:
+    """Shield step time with one ``ShieldConfig`` field at two values, same policy, same run.
 
-    Each (scenario, seed) runs with the rescue off and on, back to back (the order alternates,
-    after an untimed warm-up episode). After the first rescued step the two episodes differ,
-    so the rows compare the cost per step of the two configurations on the same episode
-    starts, not on the same steps.
+    Each (scenario, seed) runs with both values, back to back (the order alternates, after an
+    untimed warm-up episode). After the first step the two configurations decide differently,
+    the two episodes differ, so the rows compare the cost per step of the two configurations on
+    the same episode starts, not on the same steps. ``count``: (label, substring of the
+    shield's reason) of the steps to count under the second value.
     """
-    times: dict[bool, list[float]] = {False: [], True: []}
-    rescued = 0
+    times: list[list[float]] = [[], []]
+    counted = 0
     warm = TubeMPCShield(gym.make("SafeTube-v0", scenario="overtake", noise="paper"))
     warm.reset(seed=0)
     for _ in range(50):  # compiled kernels and solver set-up are not timed
@@ -64,35 +69,36 @@ def rescue_cost(steps: int, seeds: int) -> list[str]:
     for scen in ("overtake", "intersection", "curve"):
         for seed in range(seeds):
             pair += 1
-            for on in (False, True) if pair % 2 else (True, False):  # alternate the order
+            for i in (0, 1) if pair % 2 else (1, 0):  # alternate the order
                 env = TubeMPCShield(
                     gym.make("SafeTube-v0", scenario=scen, noise="paper"),
-                    config=ShieldConfig(plan_rescue=on),
+                    config=ShieldConfig(**{name: values[i]}),
                 )
                 env.reset(seed=seed)
                 for k in range(steps):
                     a = np.array([1.0, 0.3 * np.sin(0.05 * k)], dtype=np.float32)
                     _, _, term, trunc, info = env.step(a)
                     sh = info["shield"]
-                    times[on].append(1e3 * float(sh["timings"].get("total", 0.0)))
-                    rescued += on and "tracking the plan" in sh["reason"]
+                    times[i].append(1e3 * float(sh["timings"].get("total", 0.0)))
+                    counted += i == 1 and count is not None and count[1] in sh["reason"]
                     if term or trunc:
                         break
                 env.close()
-    off, on_ = np.asarray(times[False]), np.asarray(times[True])
+    a0, a1 = np.asarray(times[0]), np.asarray(times[1])
+    note = f"; {counted} steps {count[0]}" if count is not None else ""
     return [
-        "## Plan rescue: step time with it off and on (same run, back to back)",
+        f"## {name}: step time at {values[0]!r} and {values[1]!r} (same run, back to back)",
         "",
-        f"{len(off)} / {len(on_)} steps; {rescued} steps rescued (tracking the plan).",
+        f"{len(a0)} / {len(a1)} steps{note}.",
         "",
-        "| plan_rescue | median ms | p99 ms | mean ms |",
+        f"| {name} | median ms | p99 ms | mean ms |",
         "|---|---:|---:|---:|",
-        f"| off | {np.median(off):.3f} | {np.percentile(off, 99):.3f} | {off.mean():.3f} |",
-        f"| on | {np.median(on_):.3f} | {np.percentile(on_, 99):.3f} | {on_.mean():.3f} |",
+        f"| {values[0]!r} | {np.median(a0):.3f} | {np.percentile(a0, 99):.3f} | {a0.mean():.3f} |",
+        f"| {values[1]!r} | {np.median(a1):.3f} | {np.percentile(a1, 99):.3f} | {a1.mean():.3f} |",
         "",
-        f"Ratio on / off: median {np.median(on_) / np.median(off):.3f}, "
-        f"p99 {np.percentile(on_, 99) / np.percentile(off, 99):.3f}, "
-        f"mean {on_.mean() / off.mean():.3f}.",
+        f"Ratio {values[1]!r} / {values[0]!r}: median {np.median(a1) / np.median(a0):.3f}, "
+        f"p99 {np.percentile(a1, 99) / np.percentile(a0, 99):.3f}, "
+        f"mean {a1.mean() / a0.mean():.3f}.",
         "",
     ]
 
@@ -174,7 +180,18 @@ def main() -> None:
             m.reset()
             u_ref = inputs_from_states(x_ref, mcfg.dt, mcfg.wheelbase)
             u_ref = np.clip(u_ref, mcfg.u_lo, mcfg.u_hi)
-            sol = m.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
+            if isinstance(X_c, sf.FreeRegion):
+                sol = m.solve(
+                    x,
+                    x_ref,
+                    u_ref,
+                    X_c.polytope,
+                    W=W,
+                    u_target=target,
+                    face_steps=X_c.face_steps,
+                )
+            else:
+                sol = m.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
             out["t"].append(1e3 * sol.timings.get("solve_s", np.nan))
             out["u"].append(sol.u if sol.status == "ok" else None)
             out["ok"] += sol.status == "ok"
@@ -210,7 +227,17 @@ def main() -> None:
             f"{(max(diffs) if diffs else float('nan')):.2e} "
             f"| {np.median(tb):.1f} / {np.max(tb):.1f} |"
         )
-    lines += ["", *rescue_cost(args.steps, args.seeds)]
+    lines += [
+        "",
+        *config_cost(
+            args.steps,
+            args.seeds,
+            "plan_rescue",
+            (False, True),
+            ("rescued (tracking the plan)", "tracking the plan"),
+        ),
+        *config_cost(args.steps, args.seeds, "iris_windows", ((), (0.1,)), None),
+    ]
     text = "\n".join(lines) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

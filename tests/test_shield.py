@@ -450,6 +450,26 @@ def test_accelerating_backups_mode_is_validated() -> None:
         ShieldConfig(accelerating_backups="sometimes")
 
 
+@pytest.mark.parametrize("windows", [(0.0,), (0.2, 0.1), (float("nan"),), (0.1, 0.1)])
+def test_iris_windows_are_validated(windows: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError, match="iris_windows must be strictly increasing times > 0 s"):
+        ShieldConfig(iris_windows=windows)
+
+
+def test_iris_windows_beyond_the_horizon_give_one_region() -> None:
+    """Split times at or beyond the MPC horizon (0.25 s) are ignored: one window, and every face
+    of the region constrains every step (the time-invariant region)."""
+    road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    car = PerceivedObstacle(np.array([20.0, 4.0, 16.0, 0.0]), 5.0, 2.0, road.reference)
+    per = Perception(np.array([30.0, 0.0, 14.0, 0.0]), (car,), road, 0.0, reference_speed=15.0)
+    for windows, n_windows in (((0.25, 1.0), 1), ((), 1), ((0.1,), 2)):
+        filt = _filter(iris_windows=windows)
+        assert len(filt._iris_windows()) - 1 == n_windows
+        res = filt.project(per, np.array([0.0, 0.0]))
+        assert res.iris_face_steps is not None
+        assert res.iris_face_steps.all() == (n_windows == 1)
+
+
 def test_cruise_times_are_validated() -> None:
     with pytest.raises(ValueError, match="cruise_times"):
         ShieldConfig(cruise_times=(0.0,))
@@ -571,7 +591,8 @@ def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
     diagonally through the ego's lane. With only the reference and step-0 footprint points
     required, braking in lane is an infeasible QP (a front corner of the reference's last pose
     lies outside the region); with the step-N front corners required it is solved (a big
-    region gives the same QP solved, so the region was the only obstacle)."""
+    region gives the same QP solved, so the region was the only obstacle). The same holds with
+    the time-windowed faces (the car ahead is there over the whole horizon)."""
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
     car = PerceivedObstacle(np.array([35.7, 3.9, 9.4, 0.0]), 5.0, 2.0, road.reference)
     x = np.array([27.7, 0.4, 15.4, 0.0])
@@ -589,12 +610,18 @@ def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
     pts = filt._footprint_points(per, mpc, x_ref, W)
     assert pts.shape == (12, 2)
     status = {}
-    for name, req in (("step 0 only", pts[:8]), ("step 0 and N", pts)):
-        X_c, iris_status = filt._iris_region(per, occ, np.concatenate((x_ref[1:4, :2], req)))
-        assert iris_status == "ok"
-        inside = bool(np.all(X_c.A @ pts.T <= X_c.b[:, None] + 1e-9))
-        status[name] = (inside, filt._solve(mpc, x, x_ref, X_c, W, None).status)
-    assert status == {"step 0 only": (False, "infeasible"), "step 0 and N": (True, "ok")}
+    for windows in ((), (0.1,)):
+        filt = _filter(iris_windows=windows)
+        for name, req in (("step 0 only", pts[:8]), ("step 0 and N", pts)):
+            region, iris_status = filt._iris_region(per, occ, np.concatenate((x_ref[1:4, :2], req)))
+            assert iris_status == "ok"
+            P = region.polytope  # all faces: the IRIS polygon
+            inside = bool(np.all(P.A @ pts.T <= P.b[:, None] + 1e-9))
+            status[windows, name] = (inside, filt._solve(mpc, x, x_ref, region, W, None).status)
+    for windows in ((), (0.1,)):  # one region, and the default time windows
+        inside, solved = status[windows, "step 0 only"]
+        assert not inside and solved != "ok"
+        assert status[windows, "step 0 and N"] == (True, "ok")
     big = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
     assert filt._solve(mpc, x, x_ref, big, W, None).status == "ok"
 

@@ -1,20 +1,23 @@
-"""Known shield failures, replayed from recorded policy actions (no torch needed).
+"""Shield failures found on validation seeds, replayed from recorded policy actions (no torch).
 
 ``tests/data/shield_known_failures.json`` holds the deterministic actions of SB3 agents on
-validation seeds of ``SafeTube-Random-v0`` (paper noise) whose shielded episodes end in a
-collision (README, *Where the shield still fails*):
+validation seeds of ``SafeTube-Random-v0`` (paper noise) whose shielded episodes ended in a
+collision on the sources before the fixes (README, *Where the shield failed*):
 
 * seed 2000019, three PPO agents: a crossing the agents approach at 12-14 m/s while a car crosses
-  at a constant 6.5 m/s; the committed backup is lost (re-verified with a weaker deceleration as
-  the GP's W grows under hard braking, or no longer trackable because a next-lane follower's
-  horizon hull cuts the IRIS region behind the ego), and the last resort brakes into the
-  crossing car's path;
-* seed 2000033, a SAC agent with the shield added at evaluation: on a curved road the ego comes
-  to a stop and a following IDM car runs into it.
+  at a constant 6.5 m/s. The committed backup was lost, either re-verified with a weaker
+  deceleration as the GP's W grew under hard braking (fixed: it is re-verified at the
+  deceleration it was committed with), or no longer trackable because a faster next-lane
+  follower's sets at the end of the MPC horizon cut the IRIS region behind the ego's current
+  footprint (fixed: time-windowed faces, ``ShieldConfig.iris_windows``); the last resort then
+  braked into the crossing car's path;
+* seed 2000033, a SAC agent with the shield added at evaluation: on a curved road a slower car
+  alongside in the next lane cut the region the same way, the car braked again and again, came
+  to a stop and a following IDM car ran into it.
 
 The episodes are deterministic, so replaying the recorded actions open loop reproduces them
-exactly (at the recorded times). The test is a strict ``xfail``: it fails as soon as the shield
-avoids one of these collisions, so that the marker goes with the fix.
+exactly; after the recording (which ends at the collision) the last action is held for 3 s
+more, so that a collision only postponed also fails.
 """
 
 from __future__ import annotations
@@ -38,13 +41,18 @@ IDS = [
 ]
 
 
+EXTRA_STEPS = 60
+"""Steps (3 s) the last recorded action is repeated after the recording, which ends at the
+collision: the shield must keep the car safe under any policy, also past that time."""
+
+
 def _replay(seed: int, actions: list[list[float]]) -> tuple[bool, float]:
     """(collision, time of the last step in s) of the actions replayed through the shield."""
     env = TubeMPCShield(gym.make(RECORD["env_id"], noise=RECORD["noise"]))
     try:
         env.reset(seed=seed)
         collided, t = False, 0.0
-        for a in actions:
+        for a in [*actions, *[actions[-1]] * EXTRA_STEPS]:
             _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
             t = float(info["time"])
             collided = collided or bool(info["collision"])
@@ -55,23 +63,7 @@ def _replay(seed: int, actions: list[list[float]]) -> tuple[bool, float]:
         env.close()
 
 
-# on this branch episode 0 is avoided (the committed backup is re-verified at its own
-# deceleration); episodes 1 and 2 still collide (a next-lane follower's horizon hull cuts the
-# IRIS region behind the ego and the tube MPC becomes infeasible), and so does episode 3
-# (standstill, rear-ended by a follower)
-_KNOWN = pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="known shield failure (README: Where the shield still fails)",
-)
-FIXED_HERE = {0}
-CASES = [
-    pytest.param(e, id=i, marks=() if k in FIXED_HERE else (_KNOWN,))
-    for k, (e, i) in enumerate(zip(EPISODES, IDS, strict=True))
-]
-
-
-@pytest.mark.parametrize("episode", CASES)
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
 def test_shield_avoids_the_recorded_collision(episode: dict[str, Any]) -> None:
     collided, t = _replay(int(episode["seed"]), episode["actions"])
     assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"

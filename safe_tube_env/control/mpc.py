@@ -1410,6 +1410,7 @@ class _LTVMPC:
         u_target: ArrayLike | None = None,
         terminal_set: HPolytope | None = None,
         state_sets: Mapping[int, HPolytope] | None = None,
+        face_steps: NDArray[np.bool_] | None = None,
     ) -> MPCSolution:
         """Solve the MPC for the current (perceived) state; never raises on infeasibility.
 
@@ -1434,6 +1435,15 @@ class _LTVMPC:
             Extra constraint ``xbar_N in terminal_set`` (4-D, e.g. the backup's tube).
         state_sets : mapping of int to HPolytope, optional
             Extra constraints ``xbar_k in state_sets[k]`` (4-D), ``k in 0..N``.
+        face_steps : ndarray of bool, shape (N + 1, n_c), optional
+            A time-varying free region: face ``j`` of ``X_c`` constrains step ``k`` only where
+            ``face_steps[k, j]``, so step ``k``'s region is ``X_c^k = {p : H_j p <= b_j for the
+            active j}`` (the faces that separate obstacles whose time window does not meet
+            step ``k``'s are left out there; see :meth:`SafetyFilter._iris_region
+            <safe_tube_env.wrappers.safety_filter.SafetyFilter._iris_region>`). The inactive
+            entries of the returned ``constraints.b_tight`` are ``+inf``. Default: every face
+            at every step. Rows active at no step are dropped (``constraints`` then lists the
+            others only).
 
         Returns
         -------
@@ -1454,6 +1464,19 @@ class _LTVMPC:
             raise ValueError(f"X_c must be a 2-D HPolytope, got dimension {X_c.dim}")
         if self.robust and W is None:
             raise ValueError("TubeMPC.solve needs a disturbance set W")
+        if face_steps is not None:
+            face_steps = np.asarray(face_steps)
+            if face_steps.dtype != np.bool_ or face_steps.shape != (N + 1, X_c.n_constraints):
+                raise ValueError(
+                    f"face_steps must be a bool array of shape ({N + 1}, {X_c.n_constraints}) "
+                    f"(steps 0..N x faces of X_c), got {face_steps.dtype} {face_steps.shape}"
+                )
+            keep = face_steps.any(axis=0)
+            if not keep.all():  # rows that constrain no step
+                X_c = HPolytope(X_c.A[keep], X_c.b[keep])
+                face_steps = face_steps[:, keep]
+            if face_steps.all():
+                face_steps = None
         th_ref0 = float(xr[0, 3])
         x0[3] = th_ref0 + ((float(x0[3]) - th_ref0 + math.pi) % (2.0 * math.pi) - math.pi)
         try:
@@ -1462,11 +1485,12 @@ class _LTVMPC:
             ts = self.tube(xr[0, 2], xr[0, 3], None)
             return self._fallback(x0, xr, ts, {"z_s": time.perf_counter() - t0}, None)
         if float(x0[2]) < cfg.recovery_speed:
-            X_c = self._recovery_region(x0, xr, X_c, ts)
+            X_c = self._recovery_region(x0, xr, X_c, ts, face_steps)
         t1 = time.perf_counter()
         timings = {"z_s": t1 - t0}
         lookahead = cfg.lookahead_time > 0.0
-        cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets, lookahead)
+        args = (x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets)
+        cons = self._assemble(*args, lookahead, face_steps)
         t2 = time.perf_counter()
         timings["assembly_s"] = t2 - t1
         opts = dict(cfg.solver_options)
@@ -1474,7 +1498,7 @@ class _LTVMPC:
         timings["solve_s"] = res.solve_s
         if lookahead and (not res.found or res.x is None):
             # the drift look-ahead is a viability margin, not a constraint of the problem
-            cons = self._assemble(x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets, False)
+            cons = self._assemble(*args, False, face_steps)
             res = solve_qp(self._ws, cfg.solver, opts)
             timings["solve_s"] += res.solve_s
         if not res.found or res.x is None:
@@ -1483,15 +1507,21 @@ class _LTVMPC:
 
     # ------------------------------------------------------------------ internals
     def _recovery_region(
-        self, x0: FloatArray, xr: FloatArray, X_c: HPolytope, ts: TubeSet
+        self,
+        x0: FloatArray,
+        xr: FloatArray,
+        X_c: HPolytope,
+        ts: TubeSet,
+        face_steps: NDArray[np.bool_] | None = None,
     ) -> HPolytope:
         """``X_c`` with the faces the current state violates relaxed (``recovery_speed``).
 
         The violation of face ``j`` is ``max_k H_j (p - R_0 c_Z) - b_tight[k, j]`` over the
-        constrained steps ``k``, with ``p`` the perceived position and ``R_0 c_Z`` the tube
-        centre (global frame): the amount by which standing still violates the tightened
-        constraint. Faces with no violation are unchanged (the region is ``X_c`` itself if
-        none is violated).
+        constrained steps ``k`` (those where the face is active, see ``face_steps`` of
+        :meth:`solve`), with ``p`` the perceived position and ``R_0 c_Z`` the tube centre
+        (global frame): the amount by which standing still violates the tightened constraint.
+        Faces with no violation are unchanged (the region is ``X_c`` itself if none is
+        violated).
         """
         N = self.config.horizon
         steps = np.arange(0 if self.robust else 1, N + 1)
@@ -1502,6 +1532,8 @@ class _LTVMPC:
         c, s = math.cos(th), math.sin(th)
         p = x0[:2] - np.array([c * cz[0] - s * cz[1], s * cz[0] + c * cz[1]])
         viol = (X_c.A @ p)[None, :] - tc.b_tight[steps]
+        if face_steps is not None:
+            viol = np.where(face_steps[steps], viol, -np.inf)
         delta = np.maximum(viol.max(axis=0), 0.0)
         if not np.any(delta > 0.0):
             return X_c
@@ -1570,6 +1602,7 @@ class _LTVMPC:
         terminal_set: HPolytope | None,
         state_sets: Mapping[int, HPolytope] | None,
         lookahead: bool = False,
+        face_steps: NDArray[np.bool_] | None = None,
     ) -> TightenedConstraints:
         cfg = self.config
         N = cfg.horizon
@@ -1639,6 +1672,14 @@ class _LTVMPC:
             margin_F,
             b_tight,
         )
+        k0 = 0 if self.robust else 1
+        if face_steps is not None:
+            # inactive faces: the row 0 <= 1 (always satisfied, never active)
+            for k in range(k0, N + 1):
+                off = (k - k0) * (n_c + 4) + np.flatnonzero(~face_steps[k])
+                ws.G[off] = 0.0
+                ws.h[off] = 1.0
+            b_tight[~face_steps] = np.inf
         row = nrow
         for k, P in extra:
             p = P.n_constraints
@@ -1646,10 +1687,10 @@ class _LTVMPC:
             ws.h[row : row + p] = P.b - P.A @ (xr[k] + s[k])
             row += p
         if lookahead:
-            row = self._lookahead_rows(row, X_c, xr, S, s, kd, margin_N, margin_F)
+            row = self._lookahead_rows(row, X_c, xr, S, s, kd, margin_N, margin_F, face_steps)
         self._S_view, self._s_view = S, s
         return TightenedConstraints(
-            steps=np.arange(0 if self.robust else 1, N + 1),
+            steps=np.arange(k0, N + 1),
             H=X_c.A,
             b=X_c.b,
             b_tight=b_tight,
@@ -1672,6 +1713,7 @@ class _LTVMPC:
         kd: _KernelData,
         margin_N: FloatArray,
         margin_F: FloatArray,
+        face_steps: NDArray[np.bool_] | None = None,
     ) -> int:
         """Write the drift look-ahead rows of steps ``1..N`` from ``row``; return the next row.
 
@@ -1700,6 +1742,10 @@ class _LTVMPC:
             b_look = X_c.b - margin_N - margin_F[k] - supp
             ws.G[row : row + n_c] = A @ S[k, :2] + np.outer(dth, S[k, 3])
             ws.h[row : row + n_c] = b_look - A @ (xr[k, :2] + s[k, :2]) - dth * s[k, 3]
+            if face_steps is not None:
+                off = row + np.flatnonzero(~face_steps[k])
+                ws.G[off] = 0.0
+                ws.h[off] = 1.0
             row += n_c
         return row
 

@@ -49,6 +49,7 @@ crossing cars, are always checked.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -75,6 +76,7 @@ from safe_tube_env.control.mpc import (
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope, IrisOptions, iris
 from safe_tube_env.geometry.shapes import rectangle_corners
+from safe_tube_env.geometry.windowed_region import time_windowed_faces
 from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, state_residual
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan, PlannerConfig
@@ -83,6 +85,7 @@ from safe_tube_env.planning.frenet_planner import emergency_stop_plan
 from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 __all__ = ["FilterResult", "SafetyFilter", "ShieldConfig", "Trajectory"]
 
@@ -169,6 +172,17 @@ class ShieldConfig:
         inside the region.
     iris_range : float
         Half-size of the square IRIS domain around the ego, m.
+    iris_windows : tuple of float
+        Times, s after the perception, that split the MPC horizon into the time windows of
+        IRIS's obstacles: each car is one obstacle per window (the convex hull of its predicted
+        sets over that window), and a face of the region constrains only the MPC steps whose
+        sampling interval overlaps the window of an obstacle it separates
+        (:meth:`SafetyFilter._iris_region`). Times at or beyond the horizon are ignored; ``()``
+        gives one time-invariant region (each car's hull over the whole horizon). The default
+        splits off the first prediction step (0.1 s): a faster follower in the next lane reaches
+        the ego's current position only later in the horizon, and its whole-horizon hull cut the
+        region behind the ego's current footprint so that the tube at step 0 did not fit
+        (validation seed 2000019, ``tests/test_shield_known_failures.py``).
     backup_check : bool
         Verify a braking backup from the candidate's next state (model-predictive shielding).
     obstacle_brake : float
@@ -221,6 +235,7 @@ class ShieldConfig:
     replan_every: int = 2
     n_required_points: int = 3
     iris_range: float = 50.0
+    iris_windows: tuple[float, ...] = (0.1,)
     backup_check: bool = True
     obstacle_brake: float = 6.0
     rest_horizon: float = 10.0
@@ -251,6 +266,14 @@ class ShieldConfig:
             raise ValueError(f"n_required_points must be >= 0, got {self.n_required_points!r}")
         if not np.isfinite(self.iris_range) or self.iris_range <= 0:
             raise ValueError(f"iris_range must be positive, got {self.iris_range!r}")
+        windows = tuple(float(t) for t in self.iris_windows)
+        if not all(np.isfinite(t) and t > 0.0 for t in windows) or any(
+            b <= a for a, b in itertools.pairwise(windows)
+        ):
+            raise ValueError(
+                f"iris_windows must be strictly increasing times > 0 s, got {self.iris_windows!r}"
+            )
+        object.__setattr__(self, "iris_windows", windows)
         if not np.isfinite(self.obstacle_brake) or self.obstacle_brake <= 0:
             raise ValueError(
                 "obstacle_brake must be a positive deceleration (m/s²), "
@@ -308,6 +331,25 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class FreeRegion:
+    """The MPC's free region: the IRIS polygon, with the MPC steps each face constrains.
+
+    Attributes
+    ----------
+    polytope : HPolytope
+        The IRIS region ``{p : A p <= b}`` (``f`` faces), m; it is clear of every obstacle
+        over the whole horizon.
+    face_steps : ndarray of bool, shape (N + 1, f)
+        Face ``j`` constrains MPC step ``k`` where ``face_steps[k, j]``: step ``k``'s region,
+        the intersection of its active faces, is clear of the obstacles over the step's
+        sampling interval ``[t_k - dt, t_k + dt]`` (see :meth:`SafetyFilter._iris_region`).
+    """
+
+    polytope: HPolytope
+    face_steps: BoolArray
+
+
+@dataclass(frozen=True)
 class Certificate:
     """What one filter step certified (DESIGN §4), as one object.
 
@@ -320,6 +362,8 @@ class Certificate:
     ----------
     iris_A, iris_b : ndarray, shape (f, 2) and (f,)
         The IRIS region ``{p : A p <= b}``, m.
+    iris_face_steps : ndarray of bool, shape (N + 1, f), or None
+        The MPC steps each face constrains (:class:`FreeRegion`); ``None``: every step.
     Z_center, Z_generators : ndarray, shape (4,) and (4, g), or None
         The tube cross-section ``Z`` (zonotope, in the MPC's error coordinates; ``None`` without
         an MPC solution).
@@ -333,6 +377,7 @@ class Certificate:
 
     iris_A: FloatArray
     iris_b: FloatArray
+    iris_face_steps: BoolArray | None = None
     Z_center: FloatArray | None = None
     Z_generators: FloatArray | None = None
     xbar: FloatArray | None = None
@@ -370,6 +415,9 @@ class FilterResult:
         The committed (verified) backup after this step.
     iris_A, iris_b : ndarray
         The IRIS region ``{p : A p <= b}`` (H-rep), m.
+    iris_face_steps : ndarray of bool, shape (N + 1, f), or None
+        The MPC steps each face constrains (:class:`FreeRegion`; ``None`` when no region was
+        built).
     occupancy : Occupancy or None
     W : DisturbanceBound or None
         Disturbance box used (in the MPC's ``W_frame``, by default the reference heading frame
@@ -389,13 +437,18 @@ class FilterResult:
     backup: Trajectory | None = None
     iris_A: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     iris_b: FloatArray = field(default_factory=lambda: np.zeros(0))
+    iris_face_steps: BoolArray | None = None
     occupancy: Occupancy | None = None
     W: DisturbanceBound | None = None
     x_ref: FloatArray | None = None
 
     def certificate(self) -> Certificate:
         """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""
-        cert: dict[str, Any] = {"iris_A": self.iris_A, "iris_b": self.iris_b}
+        cert: dict[str, Any] = {
+            "iris_A": self.iris_A,
+            "iris_b": self.iris_b,
+            "iris_face_steps": self.iris_face_steps,
+        }
         if self.mpc is not None:
             cert["Z_center"] = self.mpc.Z.center
             cert["Z_generators"] = self.mpc.Z.generators
@@ -1051,21 +1104,77 @@ class SafetyFilter:
         z_r = np.abs(R @ Zg[:2]).sum(axis=1) if Zg.shape[1] else np.zeros(2)
         return corners + np.sign(corners - p) * (pe + z_r) + z_c
 
+    def _iris_windows(self) -> FloatArray:
+        """Edges ``0 = e_0 < ... < e_W = N dt`` of the IRIS obstacles' time windows, s."""
+        T = self.mpc_config.horizon * self.dt
+        inner = [t for t in self.config.iris_windows if t < T - 1e-6]
+        return np.array([0.0, *inner, T])
+
     def _iris_region(
         self, perception: Perception, occ: Occupancy, required: FloatArray
-    ) -> tuple[HPolytope, str]:
+    ) -> tuple[FreeRegion, str]:
+        """IRIS around the perceived ego, with the MPC steps each face constrains.
+
+        The obstacles are the off-road pieces (time-invariant) and, per car and per time
+        window ``[e_w, e_{w+1}]`` of :meth:`_iris_windows`, the convex hull of the car's
+        predicted sets over the window (sound: the union of the sets of the prediction steps
+        meeting the window bounds the car over it). IRIS makes one region clear of all of them.
+
+        The MPC's step ``k`` (time ``t_k = k dt``) needs a region clear of the cars over its
+        sampling interval ``I_k = [t_k - dt, t_k + dt] ∩ [0, N dt]`` (the footprints between
+        two samples lie in the convex hull of theirs): the car pieces whose window overlaps
+        ``I_k`` with positive length, and the off-road pieces.
+        :func:`~safe_tube_env.geometry.windowed_region.time_windowed_faces` gives each face the
+        steps it constrains (each car piece its own separating half-plane from the IRIS
+        polygon ``P``, active at the steps that must avoid it), so that every step's region
+        contains ``P`` and is clear of the obstacles relevant at that step. With a single
+        window (``iris_windows = ()``) the region is ``P`` at every step.
+
+        Without it, a faster car behind in the next lane, whose sets at the end of the horizon
+        reach the ego's current position, cuts the region behind the ego's current footprint
+        (the obstacle is the hull over the whole horizon), and the tube at step 0 no longer
+        fits (validation seed 2000019).
+        """
         x = perception.ego
         N = self.mpc_config.horizon
-        # one convex hull per car over the horizon (sound, and IRIS cost grows with the count)
-        obstacles = [h for h in occ.obstacle_hulls(0.0, N * self.dt) if len(h) >= 3]
+        dt = self.dt
+        edges = self._iris_windows()
+        cars: list[FloatArray] = []
+        windows: list[int] = []
+        for w in range(len(edges) - 1):
+            # sets of the prediction steps meeting the open window (a step ending at e_w bounds
+            # the car up to e_w only, and the next step covers e_w as well)
+            lo, hi = edges[w], edges[w + 1]
+            shrink = min(1e-6, 0.25 * (hi - lo))
+            for h in occ.obstacle_hulls(lo + shrink, hi - shrink):
+                if len(h) >= 3:
+                    cars.append(h)
+                    windows.append(w)
         s_ego, _ = perception.road.reference.to_frenet(x[:2])
-        obstacles += self._offroad(
+        offroad = self._offroad(
             perception.road, float(s_ego) - 20.0, float(s_ego) + self.config.iris_range
         )
         R = self.config.iris_range
         domain = HPolytope.from_box(x[:2] - R, x[:2] + R)
-        region = iris(obstacles, x[:2], domain, required_points=required, options=self.config.iris)
-        return region.polytope, region.status
+        region = iris(
+            cars + offroad, x[:2], domain, required_points=required, options=self.config.iris
+        )
+        if len(edges) == 2:
+            faces = region.polytope
+            face_steps = np.ones((N + 1, faces.n_constraints), dtype=bool)
+        else:
+            # step k avoids the cars' sets over I_k = [t_k - dt, t_k + dt] ∩ [0, N dt]: the
+            # windows that overlap it with positive length (the sets of a window cover its ends)
+            t = dt * np.arange(N + 1)
+            i_lo, i_hi = np.maximum(t - dt, 0.0), np.minimum(t + dt, N * dt)
+            overlap = np.minimum(i_hi[:, None], edges[None, 1:]) - np.maximum(
+                i_lo[:, None], edges[None, :-1]
+            )
+            relevance = (overlap > 1e-9)[:, np.asarray(windows, dtype=np.intp)]
+            faces, face_steps = time_windowed_faces(
+                region.polytope, domain, cars, relevance, offroad, vertices=region.vertices
+            )
+        return FreeRegion(faces, face_steps), region.status
 
     # ------------------------------------------------------------------ main
     def project(self, perception: Perception, u_policy: ArrayLike | None = None) -> FilterResult:
@@ -1236,8 +1345,9 @@ class SafetyFilter:
             mpc=chosen,
             plan=plan,
             backup=self._backup,
-            iris_A=X_c.A,
-            iris_b=X_c.b,
+            iris_A=X_c.polytope.A,
+            iris_b=X_c.polytope.b,
+            iris_face_steps=X_c.face_steps,
             occupancy=occ,
             W=W if self.config.robust else None,
             x_ref=self._last_x_ref,
@@ -1249,13 +1359,18 @@ class SafetyFilter:
         mpc: TubeMPC | NominalMPC,
         x: FloatArray,
         x_ref: FloatArray,
-        X_c: HPolytope,
+        X_c: FreeRegion | HPolytope,
         W: DisturbanceBound,
         target: FloatArray | None,
     ) -> MPCSolution:
+        """The MPC solve for reference ``x_ref`` in ``X_c`` (a plain polytope: every step)."""
         self._last_x_ref = x_ref
         u_ref = inputs_from_states(x_ref, self.dt, self.model.wheelbase)
         u_ref = np.clip(u_ref, self.u_low, self.u_high)
+        if isinstance(X_c, FreeRegion):
+            return mpc.solve(
+                x, x_ref, u_ref, X_c.polytope, W=W, u_target=target, face_steps=X_c.face_steps
+            )
         return mpc.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
 
     @staticmethod
@@ -1269,7 +1384,7 @@ class SafetyFilter:
         mpc: TubeMPC | NominalMPC,
         x: FloatArray,
         x_nom: FloatArray,
-        X_c: HPolytope,
+        X_c: FreeRegion | HPolytope,
         W: DisturbanceBound,
         occ_b: Occupancy,
         margin: float,
@@ -1381,7 +1496,7 @@ class SafetyFilter:
         mpc: TubeMPC | NominalMPC,
         x: FloatArray,
         x_nom: FloatArray,
-        X_c: HPolytope,
+        X_c: FreeRegion | HPolytope,
         W: DisturbanceBound,
         occ: Occupancy,
         margin: float,
