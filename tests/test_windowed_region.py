@@ -102,9 +102,11 @@ def test_every_step_region_contains_p_and_avoids_its_obstacles(seed: int) -> Non
     rows, steps = time_windowed_faces(P, domain, timed, relevance, fixed, vertices=V)
     A, b = rows.A, rows.b
     assert steps.shape == (relevance.shape[0], len(b))
-    # the intersection of all rows is P (same area), and P's rows constrain no step
+    # the intersection of all rows is P (same area); each of P's faces constrains every step
+    # or none
     np.testing.assert_allclose(HPolytope(A, b).area(), P.area(), rtol=1e-9)
-    assert not steps[:, : P.n_constraints].any()
+    f = P.n_constraints
+    assert np.all(steps[:, :f] == steps[:1, :f])
     grew = False
     for k in range(relevance.shape[0]):
         Ak, bk = A[steps[k]], b[steps[k]]

@@ -179,10 +179,13 @@ class ShieldConfig:
         sampling interval overlaps the window of an obstacle it separates
         (:meth:`SafetyFilter._iris_region`). Times at or beyond the horizon are ignored; ``()``
         gives one time-invariant region (each car's hull over the whole horizon). The default
-        splits off the first prediction step (0.1 s): a faster follower in the next lane reaches
-        the ego's current position only later in the horizon, and its whole-horizon hull cut the
+        splits at the prediction's steps (0.1 s): a faster follower in the next lane reaches the
+        ego's current position only later in the horizon, and its whole-horizon hull cut the
         region behind the ego's current footprint so that the tube at step 0 did not fit
-        (validation seed 2000019, ``tests/test_shield_known_failures.py``).
+        (validation seed 2000019, ``tests/test_shield_known_failures.py``); with the split at
+        0.1 s only, the hull over 0.1-0.3 s still cut the region at step 2 there. Cost: the IRIS
+        step 0.88 -> 1.47 ms median, the whole step 4.0 -> 5.0 ms (450 shield steps each, same
+        run; ``benchmarks/shield_timing.py`` measures it).
     backup_check : bool
         Verify a braking backup from the candidate's next state (model-predictive shielding).
     obstacle_brake : float
@@ -235,7 +238,7 @@ class ShieldConfig:
     replan_every: int = 2
     n_required_points: int = 3
     iris_range: float = 50.0
-    iris_windows: tuple[float, ...] = (0.1,)
+    iris_windows: tuple[float, ...] = (0.1, 0.2)
     backup_check: bool = True
     obstacle_brake: float = 6.0
     rest_horizon: float = 10.0
