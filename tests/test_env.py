@@ -505,3 +505,57 @@ def test_random_scenario_spawns_no_car_inside_the_egos_stopping_distance() -> No
     assert checked > 100
     with pytest.raises(ValueError, match="v0"):
         spawn_clearance(-1.0)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "highway-env"])
+def test_idm_driver_sees_a_car_standing_past_the_join_of_two_segments(backend: str) -> None:
+    """An IDM car at 11.5 m/s on a curve, 18 m behind the ego, which stands 6 m past the join of
+    the curve and the straight after it (validation seed 2000033 in miniature). highway-env's
+    own ``IDMVehicle`` (the reference, stepped here too) sees the ego only once it crosses the
+    join and runs into it; ours looks ahead along the road and stops behind it. Both of our
+    backends agree."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from safe_tube_env.envs.scenarios import RoadSpec, ScenarioSpec, TrafficCar
+    from safe_tube_env.envs.traffic import Traffic
+    from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+
+    radius = 90.0
+    ref = ReferenceLine([Segment(40.0), Segment(60.0, 1.0 / radius), Segment(150.0)])
+    road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, speed_limit=25.0, shoulder=1.0)
+    x, y, th, _ = ref.evaluate(100.0 + 6.0)  # the join of the curve and the straight: s = 100
+    ego = np.array([float(x), float(y), 0.0, float(th)])
+    car = TrafficCar("main", 0, 106.0 - 18.0, 11.5, target_speed=11.5)
+    spec = ScenarioSpec("join", (RoadSpec("main", road),), tuple(ego), 10.0, (car,), 10.0)
+
+    def closest(traffic: Traffic, blind: bool) -> float:
+        if blind:  # highway-env's own driver in place of ours, same state
+            old = traffic.cars[0].vehicle
+            assert old is not None
+            veh = IDMVehicle(
+                traffic.road, old.position, heading=old.heading, speed=old.speed,
+                target_speed=11.5,
+            )  # fmt: skip
+            traffic.road.vehicles[traffic.road.vehicles.index(old)] = veh
+            traffic.cars[0] = type(traffic.cars[0])(traffic.cars[0].spec, veh, traffic.cars[0].line)
+        gap = np.inf
+        for k in range(160):  # 8 s
+            traffic.set_ego(ego)
+            traffic.step(0.05, decide=k % 2 == 0)
+            gap = min(gap, float(np.hypot(*(traffic.states()[0, :2] - ego[:2]))))
+        return gap
+
+    ours = Traffic(spec, np.random.default_rng(0), backend=backend)
+    assert closest(ours, blind=False) > 5.0 + 1.0  # stops behind (centre distance > length)
+    if backend == "highway-env":
+        blind = Traffic(spec, np.random.default_rng(0), backend="highway-env")
+        assert closest(blind, blind=True) < 5.0  # highway-env's own driver runs into it
+    else:  # the compiled kernel moves the car like our highway-env driver
+        runs = [
+            Traffic(spec, np.random.default_rng(0), backend=b) for b in ("compiled", "highway-env")
+        ]
+        for k in range(160):
+            for t in runs:
+                t.set_ego(ego)
+                t.step(0.05, decide=k % 2 == 0)
+            np.testing.assert_allclose(runs[0].states(), runs[1].states(), rtol=0, atol=1e-9)

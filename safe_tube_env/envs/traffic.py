@@ -18,10 +18,19 @@ Two interchangeable backends move the cars:
   twentieth of the cost. ``"auto"`` (default) picks it whenever the scenario needs nothing else
   (no MOBIL lane changes, no branching roads).
 
-One departure from highway-env in both backends: an IDM car's speed is clipped at 0 after each
-step. highway-env allows speeds down to ``Vehicle.MIN_SPEED`` (-40 m/s), so a car that brakes hard
-behind a stopped one overshoots into reverse and drives backwards into whatever stopped behind
-it; the prediction of :mod:`safe_tube_env.prediction` (like real cars) has ``v >= 0``.
+Two departures from highway-env in both backends:
+
+* an IDM car's speed is clipped at 0 after each step. highway-env allows speeds down to
+  ``Vehicle.MIN_SPEED`` (-40 m/s), so a car that brakes hard behind a stopped one overshoots into
+  reverse and drives backwards into whatever stopped behind it; the prediction of
+  :mod:`safe_tube_env.prediction` (like real cars) has ``v >= 0``;
+* an IDM driver with no leader on its own lane segment looks for one on the next segments of its
+  road (up to :data:`ROUTE_SEGMENTS`, each the first successor, as ``RoadNetwork.next_lane``
+  picks without a route), at the distance along the road. highway-env's
+  ``Road.neighbour_vehicles`` sees only the car's own segment (and one car length past its end),
+  so a driver approaching a car that stands just past the join of two segments (a curve and the
+  straight after it) starts braking only when it crosses the join, too late to stop: validation
+  seed 2000033 of the RL benchmark (``tests/test_shield_known_failures.py``) ended that way.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
+from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.road import Road as HwRoad
 from highway_env.road.road import RoadNetwork
@@ -45,11 +55,14 @@ from safe_tube_env.planning.reference_line import ReferenceLine, Road
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["BACKENDS", "EgoCar", "Traffic", "build_network"]
+__all__ = ["BACKENDS", "ROUTE_SEGMENTS", "EgoCar", "RouteIDMVehicle", "Traffic", "build_network"]
 
 BACKENDS: tuple[str, ...] = ("auto", "compiled", "highway-env")
 
 _KIND_IDM, _KIND_CONSTANT, _KIND_PARKED = 0, 1, 2
+
+ROUTE_SEGMENTS = 3
+"""How many segments past its own an IDM driver looks for a leader (when its own has none)."""
 _KINDS = {"idm": _KIND_IDM, "constant": _KIND_CONSTANT, "parked": _KIND_PARKED}
 
 # highway-env's model parameters, read from its classes (so both backends use the same values)
@@ -86,6 +99,86 @@ class EgoCar(Vehicle):
 
     def step(self, dt: float) -> None:
         return None
+
+
+class RouteIDMVehicle(IDMVehicle):
+    """highway-env's IDM driver that sees a leader on the next segments of its road as well.
+
+    :meth:`act` is ``IDMVehicle.act`` with one change: when ``Road.neighbour_vehicles`` finds no
+    leader on the car's own lane segment, the leader is looked for on the next segments
+    (:data:`ROUTE_SEGMENTS`, the first successor of each), at the distance along the road (the
+    module's second departure; the compiled kernel's ``_front_on_route``).
+    """
+
+    def act(self, action: dict | str | None = None) -> None:
+        if self.crashed:
+            return
+        command: dict[str, float] = {}
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        command["steering"] = float(
+            np.clip(
+                self.steering_control(self.target_lane_index),
+                -self.MAX_STEERING_ANGLE,
+                self.MAX_STEERING_ANGLE,
+            )
+        )
+        front, rear = self.road.neighbour_vehicles(self, self.lane_index)
+        leader = self._leader_on_route() if front is None else None
+        if leader is not None:
+            acc = self._acceleration_behind(*leader)
+        else:
+            acc = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+        if self.lane_index != self.target_lane_index:
+            front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
+            acc = min(
+                acc, self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+            )
+        command["acceleration"] = float(np.clip(acc, -self.ACC_MAX, self.ACC_MAX))
+        Vehicle.act(self, command)
+
+    def _leader_on_route(self) -> tuple[Vehicle, float] | None:
+        """The first vehicle on the next segments and its distance along the road (m), or None."""
+        net = self.road.network
+        lane_index = self.lane_index
+        lane = net.get_lane(lane_index)
+        ahead = float(lane.length - lane.local_coordinates(self.position)[0])
+        _, to, lane_id = lane_index
+        for _ in range(ROUTE_SEGMENTS):
+            succ = net.graph.get(to, {})
+            if not succ:
+                break
+            nxt = next(iter(succ))
+            lane_n = net.get_lane((to, nxt, lane_id))
+            best: tuple[Vehicle, float] | None = None
+            for v in self.road.vehicles + self.road.objects:
+                if v is self:
+                    continue
+                s_v, lat_v = lane_n.local_coordinates(v.position)
+                if not lane_n.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                if ahead + s_v > 0.0 and (best is None or s_v < best[1]):
+                    best = (v, float(s_v))
+            if best is not None:
+                return best[0], ahead + best[1]
+            ahead += float(lane_n.length)
+            to = nxt
+        return None
+
+    def _acceleration_behind(self, front: Vehicle, gap: float) -> float:
+        """``IDMVehicle.acceleration(self, front)`` with the distance ``gap`` along the road."""
+        target = getattr(self, "target_speed", 0)
+        if self.lane and self.lane.speed_limit is not None:
+            target = np.clip(target, 0, self.lane.speed_limit)
+        acc = self.COMFORT_ACC_MAX * (
+            1 - np.power(max(self.speed, 0) / abs(utils.not_zero(target)), self.DELTA)
+        )
+        return float(
+            acc
+            - self.COMFORT_ACC_MAX
+            * np.power(self.desired_gap(self, front) / utils.not_zero(gap), 2)
+        )
 
 
 def _lane_objects(ref: ReferenceLine, road: Road, lane_id: int) -> list[AbstractLane]:
@@ -240,17 +333,69 @@ def _front_vehicle(
 
 
 @nb.njit(cache=True)
+def _front_on_route(
+    lanes: FloatArray,
+    lane_next: IntArray,
+    lane: int,
+    i: int,
+    state: FloatArray,
+    ego: FloatArray,
+    p: FloatArray,
+) -> tuple[int, float]:
+    """The leader of car ``i`` on the next segments of its road, and its distance along the road.
+
+    Segment after segment (``lane_next``, up to ``ROUTE_SEGMENTS``), the vehicle on it (by
+    highway-env's ``on_lane`` with a 1 m margin) nearest to the segment's start, if it is ahead
+    of car ``i`` along the road; ``(-1, 0.0)`` if none. The distance is the rest of car ``i``'s
+    own segment, the lengths of the segments between, and the vehicle's longitudinal coordinate
+    on its segment (centre to centre, m).
+    """
+    n = state.shape[0]
+    vl = p[12]
+    s_i, _ = _local(lanes, lane, state[i, 0], state[i, 1])
+    ahead = lanes[lane, 6] - s_i
+    cur = lane
+    for _ in range(ROUTE_SEGMENTS):
+        nxt = lane_next[cur]
+        if nxt == cur:
+            break
+        half_w = lanes[nxt, 7] / 2.0 + 1.0
+        front = -1
+        best = 0.0
+        for j in range(n + 1):
+            if j == i:
+                continue
+            if j < n:
+                xj, yj = state[j, 0], state[j, 1]
+            else:
+                xj, yj = ego[0], ego[1]
+            s_v, lat_v = _local(lanes, nxt, xj, yj)
+            if not (abs(lat_v) <= half_w and -vl <= s_v < lanes[nxt, 6] + vl):
+                continue
+            if ahead + s_v > 0.0 and (front < 0 or s_v < best):
+                best = s_v
+                front = j
+        if front >= 0:
+            return front, ahead + best
+        ahead += lanes[nxt, 6]
+        cur = nxt
+    return -1, 0.0
+
+
+@nb.njit(cache=True)
 def _idm_acceleration(
     lanes: FloatArray,
     lane: int,
     i: int,
     front: int,
+    gap: float,
     state: FloatArray,
     ego: FloatArray,
     target_speed: float,
     p: FloatArray,
 ) -> float:
-    """``IDMVehicle.acceleration(car i, front)``; distances along the car's current lane."""
+    """``IDMVehicle.acceleration(car i, front)``; distances along the car's current lane, or
+    ``gap`` (m, centre to centre) when it is not NaN (a leader on a later segment)."""
     v = state[i, 2]
     target = target_speed
     lim = lanes[lane, 8]
@@ -263,7 +408,10 @@ def _idm_acceleration(
             xf, yf, vf, hf = state[front, 0], state[front, 1], state[front, 2], state[front, 3]
         else:
             xf, yf, vf, hf = ego[0], ego[1], ego[2], ego[3]
-        d = _local(lanes, lane, xf, yf)[0] - _local(lanes, lane, state[i, 0], state[i, 1])[0]
+        if math.isnan(gap):
+            d = _local(lanes, lane, xf, yf)[0] - _local(lanes, lane, state[i, 0], state[i, 1])[0]
+        else:
+            d = gap
         ch, sh = math.cos(state[i, 3]), math.sin(state[i, 3])
         dv = (v * ch - vf * math.cos(hf)) * ch + (v * sh - vf * math.sin(hf)) * sh
         ab = -p[1] * p[2]
@@ -320,11 +468,19 @@ def _traffic_step(
             # longitudinal: IDM on the current lane, and on the target lane while changing
             li = lane_idx[i]
             front = _front_vehicle(lanes, li, i, state, ego, p)
-            acc = _idm_acceleration(lanes, li, i, front, state, ego, target_speed[i], p)
+            gap = math.nan
+            if front < 0:  # no leader on its own segment: the next ones (a departure)
+                front, gap = _front_on_route(lanes, lane_next, li, i, state, ego, p)
+                if front < 0:
+                    gap = math.nan
+            acc = _idm_acceleration(lanes, li, i, front, gap, state, ego, target_speed[i], p)
             if li != t:
                 front = _front_vehicle(lanes, t, i, state, ego, p)
                 acc = min(
-                    acc, _idm_acceleration(lanes, li, i, front, state, ego, target_speed[i], p)
+                    acc,
+                    _idm_acceleration(
+                        lanes, li, i, front, math.nan, state, ego, target_speed[i], p
+                    ),
                 )
             action[i, 1] = min(max(acc, -p[0]), p[0])
         # Vehicle.step: clip_actions, kinematics, on_state_update
@@ -437,7 +593,7 @@ class Traffic:
             pos = np.array([float(x), float(y)])
             veh: Vehicle
             if car.kind == "idm":
-                veh = IDMVehicle(
+                veh = RouteIDMVehicle(
                     self.road,
                     pos,
                     heading=float(th),
