@@ -2,7 +2,8 @@
 
 ``tests/data/shield_known_failures.json`` holds the deterministic actions of SB3 agents on
 validation seeds of ``SafeTube-Random-v0`` (paper noise) whose shielded episodes ended in a
-collision on the sources before the fixes (README, *Where the shield failed*):
+collision on the sources before the fixes (README, *Where the shield failed*); all four are
+avoided now:
 
 * seed 2000019, three PPO agents: a crossing the agents approach at 12-14 m/s while a car crosses
   at a constant 6.5 m/s. The committed backup was lost, either re-verified with a weaker
@@ -12,11 +13,12 @@ collision on the sources before the fixes (README, *Where the shield failed*):
   footprint (fixed: time-windowed faces, ``ShieldConfig.iris_windows``); the last resort then
   braked into the crossing car's path;
 * seed 2000033, a SAC agent with the shield added at evaluation: on a curved road the car
-  comes to a stop (the policy brakes hard, and on the old sources a slower car alongside in the
-  next lane cut the region the same way) and a following IDM car runs into it. Still failing
-  (strict ``xfail``): the env's IDM drivers, like highway-env's, take as leader only a car on
-  their own lane segment, and the ego stands 6 m past the join of the curve and the next
-  segment; the follower, 18 m behind at 11.5 m/s, brakes only once it crosses the join.
+  comes to a stop (the policy brakes hard, and a slower car alongside in the next lane cut the
+  region the same way) and a following IDM car runs into it. The env's IDM drivers, like
+  highway-env's, took as leader only a car on their own lane segment, and the ego stood 6 m
+  past the join of the curve and the next segment: the follower, 18 m behind at 11.5 m/s,
+  braked only once it crossed the join (fixed in the traffic model: drivers look for a leader
+  on the next segments of their road, ``safe_tube_env/envs/traffic.py``).
 
 The episodes are deterministic, so replaying the recorded actions open loop reproduces them
 exactly; after the recording (which ends at the collision) the last action is held for 3 s
@@ -66,21 +68,7 @@ def _replay(seed: int, actions: list[list[float]]) -> tuple[bool, float]:
         env.close()
 
 
-# seed 2000033 still ends in the rear-end: the env's IDM drivers (as highway-env's) look for a
-# leader on their own lane segment only, and the ego stops 6 m past the join of the curve and
-# the next segment, so the follower starts braking when it crosses the join, too late
-_KNOWN = pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="known failure: the IDM follower is blind across a lane-segment join (README)",
-)
-CASES = [
-    pytest.param(e, id=i, marks=(_KNOWN,) if e["seed"] == 2000033 else ())
-    for e, i in zip(EPISODES, IDS, strict=True)
-]
-
-
-@pytest.mark.parametrize("episode", CASES)
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
 def test_shield_avoids_the_recorded_collision(episode: dict[str, Any]) -> None:
     collided, t = _replay(int(episode["seed"]), episode["actions"])
     assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
