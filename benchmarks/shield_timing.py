@@ -236,7 +236,9 @@ def main() -> None:
             (False, True),
             ("rescued (tracking the plan)", "tracking the plan"),
         ),
-        *config_cost(args.steps, args.seeds, "iris_windows", ((), (0.1,)), None),
+        *config_cost(
+            args.steps, args.seeds, "iris_windows", ((), ShieldConfig().iris_windows), None
+        ),
     ]
     text = "\n".join(lines) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
