@@ -158,7 +158,7 @@ class RouteIDMVehicle(IDMVehicle):
                 s_v, lat_v = lane_n.local_coordinates(v.position)
                 if not lane_n.on_lane(v.position, s_v, lat_v, margin=1):
                     continue
-                if ahead + s_v > 0.0 and (best is None or s_v < best[1]):
+                if ahead + s_v > 0.0 and (best is None or s_v <= best[1]):
                     best = (v, float(s_v))
             if best is not None:
                 return best[0], ahead + best[1]
@@ -305,13 +305,22 @@ def _closest_lane(lanes: FloatArray, x: float, y: float, heading: float) -> int:
 
 
 @nb.njit(cache=True)
-def _front_vehicle(
-    lanes: FloatArray, lane: int, i: int, state: FloatArray, ego: FloatArray, p: FloatArray
-) -> int:
-    """``Road.neighbour_vehicles(car i, lane)[0]``: index of the front vehicle, ``n`` for the ego,
-    -1 for none (cars in road order, then the ego, as in ``road.vehicles``)."""
+def _nearest_on_lane(
+    lanes: FloatArray,
+    lane: int,
+    i: int,
+    state: FloatArray,
+    ego: FloatArray,
+    p: FloatArray,
+    s_min: float,
+) -> tuple[int, float]:
+    """The vehicle on lane ``lane`` with the smallest longitudinal coordinate ``>= s_min``.
+
+    highway-env's ``on_lane`` with a 1 m margin decides who is on the lane; ties go to the last
+    one (cars in road order, then the ego, as in ``road.vehicles``). Returns its index (``n``
+    for the ego, -1 for none) and its coordinate, m.
+    """
     n = state.shape[0]
-    s, _ = _local(lanes, lane, state[i, 0], state[i, 1])
     half_w = lanes[lane, 7] / 2.0 + 1.0
     vl = p[12]  # AbstractLane.VEHICLE_LENGTH
     front = -1
@@ -326,10 +335,20 @@ def _front_vehicle(
         s_v, lat_v = _local(lanes, lane, xj, yj)
         if not (abs(lat_v) <= half_w and -vl <= s_v < lanes[lane, 6] + vl):
             continue
-        if s <= s_v and (front < 0 or s_v <= s_front):
+        if s_min <= s_v and (front < 0 or s_v <= s_front):
             s_front = s_v
             front = j
-    return front
+    return front, s_front
+
+
+@nb.njit(cache=True)
+def _front_vehicle(
+    lanes: FloatArray, lane: int, i: int, state: FloatArray, ego: FloatArray, p: FloatArray
+) -> int:
+    """``Road.neighbour_vehicles(car i, lane)[0]``: index of the front vehicle, ``n`` for the ego,
+    -1 for none."""
+    s, _ = _local(lanes, lane, state[i, 0], state[i, 1])
+    return _nearest_on_lane(lanes, lane, i, state, ego, p, s)[0]
 
 
 @nb.njit(cache=True)
@@ -344,14 +363,12 @@ def _front_on_route(
 ) -> tuple[int, float]:
     """The leader of car ``i`` on the next segments of its road, and its distance along the road.
 
-    Segment after segment (``lane_next``, up to ``ROUTE_SEGMENTS``), the vehicle on it (by
-    highway-env's ``on_lane`` with a 1 m margin) nearest to the segment's start, if it is ahead
-    of car ``i`` along the road; ``(-1, 0.0)`` if none. The distance is the rest of car ``i``'s
-    own segment, the lengths of the segments between, and the vehicle's longitudinal coordinate
-    on its segment (centre to centre, m).
+    Segment after segment (``lane_next``, up to ``ROUTE_SEGMENTS``), the vehicle on it nearest
+    to the segment's start (:func:`_nearest_on_lane`) that is ahead of car ``i`` along the
+    road; ``(-1, 0.0)`` if none. The distance is the rest of car ``i``'s own segment, the
+    lengths of the segments between, and the vehicle's longitudinal coordinate on its segment
+    (centre to centre, m).
     """
-    n = state.shape[0]
-    vl = p[12]
     s_i, _ = _local(lanes, lane, state[i, 0], state[i, 1])
     ahead = lanes[lane, 6] - s_i
     cur = lane
@@ -359,24 +376,9 @@ def _front_on_route(
         nxt = lane_next[cur]
         if nxt == cur:
             break
-        half_w = lanes[nxt, 7] / 2.0 + 1.0
-        front = -1
-        best = 0.0
-        for j in range(n + 1):
-            if j == i:
-                continue
-            if j < n:
-                xj, yj = state[j, 0], state[j, 1]
-            else:
-                xj, yj = ego[0], ego[1]
-            s_v, lat_v = _local(lanes, nxt, xj, yj)
-            if not (abs(lat_v) <= half_w and -vl <= s_v < lanes[nxt, 6] + vl):
-                continue
-            if ahead + s_v > 0.0 and (front < 0 or s_v < best):
-                best = s_v
-                front = j
+        front, s_v = _nearest_on_lane(lanes, nxt, i, state, ego, p, np.nextafter(-ahead, np.inf))
         if front >= 0:
-            return front, ahead + best
+            return front, ahead + s_v
         ahead += lanes[nxt, 6]
         cur = nxt
     return -1, 0.0
