@@ -30,7 +30,7 @@ from safe_tube_env.agents.sb3 import (  # noqa: E402
     make_sac,
     make_train_env,
 )
-from safe_tube_env.wrappers import TubeMPCShield  # noqa: E402
+from safe_tube_env.wrappers import EpisodeRecorder, TubeMPCShield, replay_episode  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -89,7 +89,10 @@ def _last_csv_row(folder: Path) -> dict[str, str]:
 def test_shielded_ppo_through_make_vec_env_counts_interventions(tmp_path: Path) -> None:
     venv = make_train_env(2, shielded=True, max_episode_steps=60, seed=3, subprocess=False)
     assert isinstance(venv, DummyVecEnv)
-    assert all(isinstance(e, TubeMPCShield) for e in venv.envs)
+    # the shield, then the episode recorder (shielded training records its events' episodes)
+    assert all(
+        isinstance(e, EpisodeRecorder) and isinstance(e.env, TubeMPCShield) for e in venv.envs
+    )
     model = make_ppo(venv, seed=0, n_steps=64, batch_size=64, n_epochs=2)
     model.set_logger(configure(str(tmp_path), ["csv", "tensorboard"]))
     safety, recorder = SafetyCallback(), _InfoRecorder()
@@ -126,6 +129,31 @@ def test_callback_counts_collisions_and_offroads_unshielded(tmp_path: Path) -> N
     row = _last_csv_row(tmp_path)
     assert int(float(row["safety/offroads"])) == c.offroads
     assert int(float(row["safety/episodes"])) == c.episodes
+    venv.close()
+
+
+def test_recorded_training_collisions_replay_exactly(tmp_path: Path) -> None:
+    """Unshielded training with ``record_episodes=True``: every collision or off-road event
+    carries its episode (reset seed or random state, and the stochastic policy's actions), and
+    replayed through a fresh env the episode ends in the same event at the same step."""
+    venv = make_train_env(
+        2, shielded=False, seed=0, subprocess=False, max_episode_steps=200, record_episodes=True
+    )
+    model = make_ppo(
+        venv, seed=1, n_steps=256, batch_size=128, n_epochs=1, policy_kwargs={"log_std_init": 1.0}
+    )
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    safety = SafetyCallback()
+    model.learn(1024, callback=[safety])
+    events = safety.counts.events
+    assert events and all("replay" in ev for ev in events)
+    assert any("rng_state" in ev["replay"] for ev in events)  # an auto-reset, unseeded episode
+    for ev in events[:4]:
+        out = replay_episode(lambda: make_env(shield=False, max_episode_steps=200), ev["replay"])
+        assert len(out) == len(ev["replay"]["actions"])
+        info = out[-1][4]
+        assert bool(info["collision"]) == (ev["kind"] == "collision")
+        assert float(info["time"]) == pytest.approx(ev["time"])
     venv.close()
 
 

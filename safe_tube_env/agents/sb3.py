@@ -44,7 +44,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import safe_tube_env  # noqa: F401  (registers the envs)
-from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
+from safe_tube_env.wrappers import EpisodeRecorder, ShieldConfig, TubeMPCShield
 
 __all__ = [
     "DEFAULT_ENV_ID",
@@ -157,12 +157,14 @@ def make_train_env(
     seed: int = 0,
     subprocess: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    record_episodes: bool | None = None,
 ) -> VecEnv:
     """A vector env for training, through SB3's ``make_vec_env``.
 
-    Each env is ``gym.make(env_id, ...)`` → ``Monitor`` → (``TubeMPCShield`` if ``shielded``), so
-    the Monitor's episode returns are the env's own rewards (without the shield's optional
-    correction penalty), comparable between shielded and unshielded training.
+    Each env is ``gym.make(env_id, ...)`` → ``Monitor`` → (``TubeMPCShield`` if ``shielded``) →
+    (:class:`~safe_tube_env.wrappers.EpisodeRecorder` if ``record_episodes``), so the Monitor's
+    episode returns are the env's own rewards (without the shield's optional correction
+    penalty), comparable between shielded and unshielded training.
 
     Parameters
     ----------
@@ -178,6 +180,11 @@ def make_train_env(
         ``SubprocVecEnv`` (one process per env) if true and ``n_envs > 1``, else ``DummyVecEnv``.
         The worker processes are started with ``forkserver``/``spawn``, so a script that builds
         one needs the ``if __name__ == "__main__":`` guard.
+    record_episodes : bool, optional
+        Put ``info["episode_replay"]`` (reset seed or random state, and the policy's actions)
+        on collision and off-road steps, so that :class:`SafetyCallback` keeps them with the
+        event and :func:`~safe_tube_env.wrappers.replay_episode` can replay it. Default: with
+        the shield only (unshielded training collides hundreds of times).
 
     Returns
     -------
@@ -186,11 +193,17 @@ def make_train_env(
     vec_cls: type[DummyVecEnv] | type[SubprocVecEnv] = (
         SubprocVecEnv if (subprocess and n_envs > 1) else DummyVecEnv
     )
+    record = shielded if record_episodes is None else bool(record_episodes)
     wrapper_class: Callable[..., gym.Env[Any, Any]] | None = None
     wrapper_kwargs: dict[str, Any] | None = None
-    if shielded:
-        wrapper_class = TubeMPCShield
-        wrapper_kwargs = {"robust": robust, "config": shield_config}
+    if shielded or record:
+        wrapper_class = _train_wrappers
+        wrapper_kwargs = {
+            "shielded": shielded,
+            "robust": robust,
+            "config": shield_config,
+            "record": record,
+        }
     return make_vec_env(
         env_id,
         n_envs=n_envs,
@@ -200,6 +213,21 @@ def make_train_env(
         wrapper_kwargs=wrapper_kwargs,
         vec_env_cls=vec_cls,
     )
+
+
+def _train_wrappers(
+    env: gym.Env[Any, Any],
+    shielded: bool,
+    robust: bool,
+    config: ShieldConfig | None,
+    record: bool,
+) -> gym.Env[Any, Any]:
+    """The shield, then the episode recorder, around one training env (picklable)."""
+    if shielded:
+        env = TubeMPCShield(env, robust=robust, config=config)
+    if record:
+        env = EpisodeRecorder(env)
+    return env
 
 
 def _merge(defaults: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -308,7 +336,9 @@ class SafetyCounts:
         The first :attr:`max_events` collision / off-road steps: ``step`` (index in these
         counts), ``kind``, ``time`` (s into the episode), ``min_gap`` and, if shielded, the
         shield's ``status`` and ``reason`` on that step (for diagnosis); ``episode`` is the
-        number of episodes finished before it (its index in a sequential evaluation).
+        number of episodes finished before it (its index in a sequential evaluation); ``replay``
+        the episode so far when the env records it (``make_train_env(record_episodes=...)``,
+        :func:`~safe_tube_env.wrappers.replay_episode`).
     """
 
     max_events: ClassVar[int] = 200
@@ -354,6 +384,8 @@ class SafetyCounts:
             if sh is not None:
                 ev["status"] = str(sh["status"])
                 ev["reason"] = str(sh.get("reason", ""))
+            if "episode_replay" in info:
+                ev["replay"] = info["episode_replay"]
             self.events.append(ev)
 
     @property
