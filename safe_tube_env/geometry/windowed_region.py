@@ -42,8 +42,6 @@ BoolArray = NDArray[np.bool_]
 
 __all__ = ["separating_halfplane", "time_windowed_faces"]
 
-_TOL = 1e-9
-
 
 @_jit
 def _best_over_edges(E: FloatArray, PH: FloatArray, O: FloatArray, out: FloatArray) -> None:
