@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,7 @@ from safe_tube_env.control import (
     inputs_from_states,
     tighten_constraints,
 )
+from safe_tube_env.control.mpc import _generator_support_kernel
 from safe_tube_env.control.qp import solve_qp
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope, Zonotope
@@ -804,3 +806,20 @@ def test_drift_lookahead_is_dropped_when_it_makes_the_problem_infeasible() -> No
         assert sol.status == "ok"
         np.testing.assert_allclose(sol.u, plain.u, atol=1e-9)
     assert found >= 1
+
+
+@pytest.mark.parametrize("m", [0, 1, 7, 8, 9, 127, 128, 129, 255, 256, 300, 1031])
+def test_generator_support_kernel_equals_the_array_expression_it_replaces(m: int) -> None:
+    """The compiled support sum against ``math.fsum`` (exact) and numpy's own reduction.
+
+    The drift look-ahead's support ``sum_i |d . g_i|`` is summed in numpy's pairwise order so
+    the compiled rows equal the array expression bit for bit (same QPs as before the kernel).
+    """
+    rng = np.random.default_rng(m)
+    d0, d1, d3 = rng.normal(size=(3, 4, 6))
+    g = rng.normal(size=(4, m)) * rng.uniform(1e-3, 1e3, size=m)
+    got = _generator_support_kernel(d0, d1, d3, g[0], g[1], g[3])
+    terms = np.abs(d0[:, :, None] * g[0] + d1[:, :, None] * g[1] + d3[:, :, None] * g[3])
+    exact = np.array([[math.fsum(t) for t in row] for row in terms])
+    np.testing.assert_allclose(got, exact, rtol=1e-13, atol=0.0)
+    assert np.array_equal(got, terms.sum(axis=2)), "differs from numpy's pairwise sum"

@@ -991,6 +991,104 @@ def _linearize_kernel(
 
 
 @numba.njit(cache=True, nogil=True)
+def _block_sum(a: FloatArray, lo: int, n: int) -> float:
+    """``sum(a[lo:lo + n])`` for ``n <= 128`` in numpy's order (eight accumulators)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise_sum(
+    a: FloatArray, lo: int, n: int, stack: NDArray[np.int64], vals: FloatArray
+) -> float:
+    """``sum(a[lo:lo + n])`` in numpy's pairwise order (``np.add.reduce`` of float64).
+
+    Blocks of at most 128 entries (:func:`_block_sum`), halved at multiples of 8 above and
+    the halves added: the same floating-point result as numpy's reduction, so a compiled sum
+    equals the array expression it replaces bit for bit. The halving runs on an explicit
+    stack (numba's cache cannot hold recursive functions): ``stack``, int, shape (3, d), and
+    ``vals``, shape (d,), are work arrays, ``d > log2(n / 64)``.
+    """
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    los, ns, phase = stack[0], stack[1], stack[2]
+    phase[0] = 0
+    top = 0
+    nv = 0
+    los[0] = lo
+    ns[0] = n
+    while top >= 0:
+        m = ns[top]
+        if m <= 128:
+            vals[nv] = _block_sum(a, los[top], m)
+            nv += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if phase[top] == 0:  # the left half first
+            phase[top] = 1
+            los[top + 1], ns[top + 1], phase[top + 1] = los[top], n2, 0
+            top += 1
+        elif phase[top] == 1:  # then the right half
+            phase[top] = 2
+            los[top + 1], ns[top + 1], phase[top + 1] = los[top] + n2, m - n2, 0
+            top += 1
+        else:  # left + right
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _generator_support_kernel(
+    d0: FloatArray, d1: FloatArray, d3: FloatArray, g0: FloatArray, g1: FloatArray, g3: FloatArray
+) -> FloatArray:
+    """``sum_i |d0 g0_i + d1 g1_i + d3 g3_i|`` per entry of the direction arrays.
+
+    The generator part of a zonotope's support in the directions ``(d0, d1, 0, d3)`` (the
+    generators' rows 0, 1 and 3 given), shape of ``d0``; summed in numpy's order
+    (:func:`_pairwise_sum`).
+    """
+    K, J = d0.shape
+    m = g0.shape[0]
+    out = np.empty((K, J))
+    buf = np.empty(m)
+    stack = np.empty((3, 64), dtype=np.int64)
+    vals = np.empty(64)
+    for k in range(K):
+        for j in range(J):
+            a, b, c = d0[k, j], d1[k, j], d3[k, j]
+            for i in range(m):
+                buf[i] = abs(a * g0[i] + b * g1[i] + c * g3[i])
+            out[k, j] = 0.0 + _pairwise_sum(buf, 0, m, stack, vals)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _assemble_kernel(
     x0: FloatArray,
     xr: FloatArray,
@@ -1725,29 +1823,35 @@ class _LTVMPC:
         """
         ws = self._ws
         T = self.config.lookahead_time
+        N = self.config.horizon
         A = np.ascontiguousarray(X_c.A, dtype=np.float64)
         n_c = A.shape[0]
-        for k in range(1, self.config.horizon + 1):
-            th = float(xr[k, 3])
-            c, sn = math.cos(th), math.sin(th)
-            d0 = A[:, 0] * c + A[:, 1] * sn
-            d1 = -A[:, 0] * sn + A[:, 1] * c
-            reach = T * max(float(xr[k, 2]), 0.0)
-            dth = reach * d1
-            supp = d0 * kd.Zc[0] + d1 * kd.Zc[1] + dth * kd.Zc[3]
-            if kd.Zg.shape[1]:
-                supp = supp + np.abs(
-                    np.outer(d0, kd.Zg[0]) + np.outer(d1, kd.Zg[1]) + np.outer(dth, kd.Zg[3])
-                ).sum(axis=1)
-            b_look = X_c.b - margin_N - margin_F[k] - supp
-            ws.G[row : row + n_c] = A @ S[k, :2] + np.outer(dth, S[k, 3])
-            ws.h[row : row + n_c] = b_look - A @ (xr[k, :2] + s[k, :2]) - dth * s[k, 3]
-            if face_steps is not None:
-                off = row + np.flatnonzero(~face_steps[k])
-                ws.G[off] = 0.0
-                ws.h[off] = 1.0
-            row += n_c
-        return row
+        # all steps k = 1..N at once, shape (N, n_c[, ...]); the elementwise operations and the
+        # reductions are those of the per-step formulas (the same floating-point results)
+        th = xr[1:, 3]
+        c = np.array([math.cos(float(t)) for t in th])[:, None]
+        sn = np.array([math.sin(float(t)) for t in th])[:, None]
+        a0, a1 = A[None, :, 0], A[None, :, 1]
+        d0 = a0 * c + a1 * sn
+        d1 = -a0 * sn + a1 * c
+        reach = T * np.maximum(xr[1:, 2], 0.0)[:, None]
+        dth = reach * d1
+        supp = d0 * kd.Zc[0] + d1 * kd.Zc[1] + dth * kd.Zc[3]
+        if kd.Zg.shape[1]:
+            Zg = np.ascontiguousarray(kd.Zg, dtype=np.float64)
+            supp = supp + _generator_support_kernel(d0, d1, dth, Zg[0], Zg[1], Zg[3])
+        b_look = X_c.b - margin_N - margin_F[1:] - supp
+        G = ws.G[row : row + N * n_c].reshape(N, n_c, -1)
+        np.matmul(A, S[1:, :2], out=G)
+        G += dth[:, :, None] * S[1:, None, 3]
+        p = xr[1:, :2] + s[1:, :2]
+        h = b_look - np.matmul(A, p[:, :, None])[:, :, 0] - dth * s[1:, None, 3]
+        ws.h[row : row + N * n_c] = h.reshape(-1)
+        if face_steps is not None:
+            off = row + np.flatnonzero(~face_steps[1:])
+            ws.G[off] = 0.0
+            ws.h[off] = 1.0
+        return row + N * n_c
 
     def _clip_input(self, u_raw: FloatArray) -> tuple[FloatArray, bool]:
         """``clip(u_raw, U)`` and whether ``u_raw`` was in ``U`` to 1e-6 (false if not a number)."""

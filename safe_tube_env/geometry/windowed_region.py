@@ -218,15 +218,17 @@ def time_windowed_faces(
         own_A: list[FloatArray] = []
         own_b: list[float] = []
         own_steps: list[BoolArray] = []
+        index: dict[tuple[float, float, float], int] = {}  # equal half-planes share a row
         for t, i in enumerate(which):
             n = res[t, :2]
             c = float((obstacles[i] @ n).min())
             active = rel[:, i] if i < n_t else np.ones(K, dtype=bool)
-            for j in range(len(own_b)):
-                if np.array_equal(own_A[j], n) and own_b[j] == c:
-                    own_steps[j] = own_steps[j] | active
-                    break
+            key = (float(n[0]), float(n[1]), c)
+            j = index.get(key)
+            if j is not None:
+                own_steps[j] = own_steps[j] | active
             else:
+                index[key] = len(own_b)
                 own_A.append(n)
                 own_b.append(c)
                 own_steps.append(active.copy())
