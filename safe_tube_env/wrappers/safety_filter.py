@@ -145,6 +145,12 @@ class ShieldConfig:
         ``[p_x, p_y, v, theta]`` (m, m, m/s, rad). It sets the perception-error set N that
         tightens the position constraints, and the initial uncertainty box of the prediction. A
         real car knows this from its sensor datasheet; it is not read from the environment.
+        The default is the paper's, the bound of the env's ``"paper"`` noise preset; with a
+        stronger preset set it to that preset's ``perception`` bound
+        (``NOISE_PRESETS[name].perception``): an under-stated heading error lets the shield
+        turn a wrongly perceived heading to the road's and drive the true car off it
+        (``benchmarks/sensor_model.py``: at ``"extreme"`` 5 of 150 episodes off the road with
+        the default, 0 with the matched bound, at a quarter to a third of the speed).
     mpc : MPCConfig or None
         MPC parameters; ``None`` builds them from the env's actuator limits and nominal wheelbase.
     planner : PlannerConfig
