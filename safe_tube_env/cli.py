@@ -2,7 +2,8 @@
 
 ::
 
-    safe-tube demo [--scenario intersection] [--controller tube] [--noise paper] [--video out.gif]
+    safe-tube demo [--scenario intersection] [--controller tube] [--noise paper]
+                   [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
 """
 
@@ -25,11 +26,17 @@ def _demo(args: argparse.Namespace) -> int:
 
     import safe_tube_env  # noqa: F401
     from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
-    from safe_tube_env.wrappers import draw_certificate
+    from safe_tube_env.envs.config import NOISE_PRESETS
+    from safe_tube_env.wrappers import ShieldConfig, draw_certificate
 
     mode = "rgb_array" if args.video else None
     env = gym.make("SafeTube-v0", scenario=args.scenario, noise=args.noise, render_mode=mode)
-    agent = TubeMPCAgent(env) if args.controller == "tube" else NominalMPCAgent(env)
+    if args.sensor == "matched":  # the shield assumes the preset's perception bound
+        config = ShieldConfig(sensor_accuracy=NOISE_PRESETS[args.noise].perception)
+    else:  # the paper's sensor accuracy (ShieldConfig's default)
+        config = ShieldConfig()
+    agent_cls = TubeMPCAgent if args.controller == "tube" else NominalMPCAgent
+    agent = agent_cls(env, config)
     obs, info = env.reset(seed=args.seed)
     frames: list[Any] = []
     min_gap, collision = float("inf"), False
@@ -54,7 +61,8 @@ def _demo(args: argparse.Namespace) -> int:
             break
     env.close()
     print(
-        f"{args.scenario}, {args.controller} MPC, noise {args.noise}, seed {args.seed}: "
+        f"{args.scenario}, {args.controller} MPC, noise {args.noise}, sensor model "
+        f"{args.sensor}, seed {args.seed}: "
         f"collision={collision}, min gap {min_gap:.2f} m, "
         f"mean speed {sum(speeds) / len(speeds):.2f} m/s"
     )
@@ -77,21 +85,31 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--scenario", default="intersection", choices=SCENARIOS)
     d.add_argument("--controller", default="tube", choices=("nominal", "tube"))
     d.add_argument("--noise", default="paper", choices=("none", "paper", "strong", "extreme"))
+    d.add_argument(
+        "--sensor",
+        default="paper",
+        choices=("paper", "matched"),
+        help="the controller's sensor model: the paper's accuracy (default) or the --noise "
+        "preset's perception bound (see benchmarks/sensor_model.py)",
+    )
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--steps", type=int, default=400)
     d.add_argument("--video", type=Path, default=None, help="write an animated GIF here")
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
-    nvt = bsub.add_parser("nominal-vs-tube", help="nominal vs tube MPC on the paper's scenarios")
-    nvt.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see --help)")
-    args, extra = ap.parse_known_args(argv)
-    if args.command == "demo":
-        if extra:
-            ap.error(f"unrecognized arguments: {' '.join(extra)}")
-        return _demo(args)
-    from safe_tube_env.evaluation import main as nvt_main
+    bsub.add_parser(
+        "nominal-vs-tube",
+        help="nominal vs tube MPC on the paper's scenarios (options: bench nominal-vs-tube -h)",
+        add_help=False,
+    )
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["bench", "nominal-vs-tube"]:
+        # the benchmark parses its own options (in order: `--episodes 3` is one option)
+        from safe_tube_env.evaluation import main as nvt_main
 
-    return nvt_main(list(args.rest) + extra)
+        return nvt_main(argv[2:], prog="safe-tube bench nominal-vs-tube")
+    args = ap.parse_args(argv)
+    return _demo(args)
 
 
 if __name__ == "__main__":

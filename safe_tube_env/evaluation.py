@@ -552,9 +552,9 @@ def record_gif(scenario: str, path: Path, max_steps: int, every: int = 3, seed: 
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry (also used by ``safe-tube bench nominal-vs-tube``)."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None, prog: str | None = None) -> int:
+    """Command-line entry (also used by ``safe-tube bench nominal-vs-tube``, ``prog`` its name)."""
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     ap.add_argument(
         "--episodes", type=int, default=3, help="seeds per scenario x noise x controller"
     )
