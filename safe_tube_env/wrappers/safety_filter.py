@@ -225,6 +225,16 @@ class ShieldConfig:
         ``c712afc2b7c3``, the four seed-0 agents with the shield at evaluation): 0 collisions
         in 400 episodes, 0.1-3.5 more mean return than ``"never"``, no episode worse by more
         than 2; the soak and the RL benchmark on the current default are in the README.
+    untrackable_continuation : bool
+        When the committed backup still verifies but the MPC cannot track it, try continuing
+        its maneuver (:meth:`SafetyFilter._continue_pass`, as when no backup verifies) before
+        braking at the limit; and drive a continuation the MPC cannot track with the
+        maneuver's acceleration and the last resort's lane-holding steering (unverified, like
+        the braking it replaces). Braking at the limit committed the braking and gave up a
+        pass that was clearing a crossing; in the two shielded training collisions of stop 21
+        the car then stopped in the crossing car's path; with this on, both replays pass
+        (``tests/test_shield_training_collisions.py``). Off by default until the benchmarks are
+        rerun with it.
     """
 
     robust: bool = True
@@ -246,6 +256,7 @@ class ShieldConfig:
     correction_penalty: float = 0.0
     plan_rescue: bool = True
     accelerating_backups: str = "policy"
+    untrackable_continuation: bool = False
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -1450,6 +1461,19 @@ class SafetyFilter:
         assert backup is not None
         x_ref = self._reference(t_rel, states, x_nom)
         sol = self._solve(mpc, x, x_ref, X_c, W, None)
+        if sol.status != "ok" and occ is not None and self.config.untrackable_continuation:
+            # the same maneuver re-planned from the perceived state, if braking at the limit
+            # would stop the car in the predicted path and it does not
+            kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
+            if kept is not None:
+                return (
+                    kept,
+                    "infeasible",
+                    (
+                        "backup not trackable: continuing the committed maneuver (braking at "
+                        "the limit would stop in the predicted path)"
+                    ),
+                )
         if sol.status != "ok":
             # the MPC's own fallback would replay the refused candidate's plan: brake instead,
             # and commit that braking: the car leaves the old backup (a pass, say), whose
@@ -1548,9 +1572,15 @@ class SafetyFilter:
             return None
         states = cont.states()
         t_rel = self.config.planner.dt * np.arange(len(states), dtype=np.float64)
-        sol = self._solve(mpc, x, self._reference(t_rel, states, x_nom), X_c, W, None)
-        if sol.status != "ok":
+        x_ref = self._reference(t_rel, states, x_nom)
+        sol = self._solve(mpc, x, x_ref, X_c, W, None)
+        if sol.status != "ok" and not self.config.untrackable_continuation:
             return None
+        if sol.status != "ok":
+            # the MPC cannot track it (its tube's footprint leaves the road, say): the
+            # maneuver's acceleration with the last resort's lane-holding steering, unverified
+            a0 = self._backup_cruise_accel if cruise > 0.0 else self._a_brake
+            sol = replace(sol, u=self._braking_input(perception, x, accel=a0))
         self._backup = self._shifted(now, states)
         self._backup_a_brake = self._a_brake
         return replace(sol, status="infeasible")
@@ -1570,7 +1600,9 @@ class SafetyFilter:
         self._a_brake = 0.9 * a_min
         self._a_pass = 0.9 * max(a_max, 0.0)
 
-    def _braking_input(self, perception: Perception, x: FloatArray) -> FloatArray:
+    def _braking_input(
+        self, perception: Perception, x: FloatArray, accel: float | None = None
+    ) -> FloatArray:
         """Maximum braking with a lane-holding steering law (the last resort), physical (2,).
 
         The heading it steers on is the perceived one minus the heading centre ``c`` of this
@@ -1595,7 +1627,8 @@ class SafetyFilter:
         d_lane = offsets[np.argmin(np.abs(offsets - d_target))]
         err = float(np.angle(np.exp(1j * (x[3] - self._heading_bias - th_ref))))
         delta = np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane)
-        return np.clip(np.array([self.u_low[0], delta]), self.u_low, self.u_high)
+        a = self.u_low[0] if accel is None else accel
+        return np.clip(np.array([a, delta]), self.u_low, self.u_high)
 
     def _commit(self, x: FloatArray, u: FloatArray, theta_ref: float | None = None) -> None:
         self._prev_theta_ref = float(x[3]) if theta_ref is None else float(theta_ref)

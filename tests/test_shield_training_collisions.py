@@ -1,0 +1,91 @@
+"""Collisions of shielded training runs, replayed from their recorded episodes (no torch).
+
+``tests/data/shield_training_collisions.json`` holds the shielded training episodes of
+``benchmarks/shield_rl.py`` that ended in a collision on ``1e33fe22ae74`` (stop 21), as
+:class:`~safe_tube_env.wrappers.EpisodeRecorder` kept them: the env's random state at the
+(unseeded) reset and the stochastic policy's actions. Replayed through the shield they reproduce
+the episode exactly up to the shield's own decisions; the actions are replayed open loop, and
+after the recording the last action is held 3 s more, so that a collision only postponed also
+fails.
+
+PPO trained with the shield, training seed 2, episode 336: the car drives at 13 m/s toward a
+crossing that a car coming from the right reaches about 1.5 s later. The committed backup is
+an accelerating pass across it. Near the right edge of its lane, with the tube's heading spread,
+the robust MPC's footprint constraint no longer fits the road, so neither the pass nor its
+re-planned continuation could be tracked; the shield braked at the limit, committed that braking
+as its backup and so lost the pass, and the braking stopped the car in the crossing car's path
+(a collision at 4.6 m/s). Now the last resort continues the pass: when the backup cannot be
+tracked it first tries the continuation (:meth:`SafetyFilter._continue_pass
+<safe_tube_env.wrappers.safety_filter.SafetyFilter._continue_pass>`), and a continuation the MPC
+cannot track is driven with the maneuver's acceleration and the last resort's lane-holding
+steering, unverified like the braking it replaces (``ShieldConfig.untrackable_continuation``,
+off by default until the benchmarks are rerun with it; the replays also collide without it).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.agents.sb3 import make_env
+from safe_tube_env.wrappers import ShieldConfig
+
+DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
+RECORD: dict[str, Any] = json.loads(DATA.read_text())
+EPISODES = RECORD["episodes"]
+IDS = [f"{e['agent'].split(',')[0].replace(' ', '-')}-{e['training_episode']}" for e in EPISODES]
+
+EXTRA_STEPS = 60
+"""Steps (3 s) the last recorded action is repeated after the recording (which ends at the
+collision)."""
+
+
+def _replay(episode: dict[str, Any], continuation: bool) -> tuple[bool, float]:
+    """(collision, time of the last step in s) of the episode replayed through the shield."""
+    cfg = ShieldConfig(
+        correction_penalty=RECORD["correction_penalty"], untrackable_continuation=continuation
+    )
+    env = make_env(shield=True, shield_config=cfg, noise=RECORD["noise"], max_episode_steps=None)
+    try:
+        start = episode["replay"]
+        if "seed" in start:
+            env.reset(seed=int(start["seed"]))
+        else:  # as replay_episode does it
+            env.reset(seed=0)
+            env.unwrapped.np_random.bit_generator.state = copy.deepcopy(start["rng_state"])
+            env.reset()
+        actions = start["actions"]
+        t = 0.0
+        for a in [*actions, *[actions[-1]] * EXTRA_STEPS]:
+            _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
+            t = float(info["time"])
+            if info["collision"]:
+                return True, t
+            if term or trunc:
+                break
+        return False, t
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+def test_untrackable_continuation_avoids_the_recorded_training_collision(
+    episode: dict[str, Any],
+) -> None:
+    collided, t = _replay(episode, continuation=True)
+    assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
+
+
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+def test_the_default_shield_reproduces_the_recorded_training_collision(
+    episode: dict[str, Any],
+) -> None:
+    """The recording is replayed exactly (the default is the shield it was recorded with)."""
+    collided, t = _replay(episode, continuation=False)
+    assert collided and t == pytest.approx(episode["collision_time_s"])
