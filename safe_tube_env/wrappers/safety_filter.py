@@ -1545,7 +1545,9 @@ class SafetyFilter:
         braking at the limit meets it and the rest of the committed backup does not (its
         remaining keep-speed or accelerating phase, then braking at the backup's rate; only the
         braking once the pass phase is over), that maneuver is tracked by the MPC and committed
-        as the backup. ``None`` otherwise (or if the MPC cannot track it).
+        as the backup. ``None`` otherwise. If the MPC cannot track the maneuver, ``None`` as
+        well, or, with ``ShieldConfig.untrackable_continuation``, the maneuver's acceleration
+        with the lane-holding steering of :meth:`_braking_input` (unverified).
         """
         now = perception.time
         if self._backup is None:
@@ -1610,6 +1612,10 @@ class SafetyFilter:
         self, perception: Perception, x: FloatArray, accel: float | None = None
     ) -> FloatArray:
         """Maximum braking with a lane-holding steering law (the last resort), physical (2,).
+
+        ``accel`` replaces the maximum braking by another longitudinal command, m/s² (a
+        continued maneuver the MPC cannot track, :meth:`_continue_pass`); clipped to the
+        actuator limits like the steering.
 
         The heading it steers on is the perceived one minus the heading centre ``c`` of this
         step's tube Z (0 for the nominal filter or a centred W). A perception heading bias ``b``
