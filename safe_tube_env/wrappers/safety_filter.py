@@ -1449,17 +1449,24 @@ class SafetyFilter:
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
-        if not verified and occ is not None:
+
+        def continued(why: str) -> tuple[MPCSolution, str, str] | None:
+            """The continuation of :meth:`_continue_pass` with its reason, or ``None``."""
+            assert occ is not None
             kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
-            if kept is not None:
-                return (
-                    kept,
-                    "infeasible",
-                    (
-                        "no verified backup: continuing the committed maneuver (braking at the "
-                        "limit would stop in the predicted path)"
-                    ),
-                )
+            if kept is None:
+                return None
+            return (
+                kept,
+                "infeasible",
+                f"{why}: continuing the committed maneuver (braking at the limit would stop in "
+                "the predicted path)",
+            )
+
+        if not verified and occ is not None:
+            out = continued("no verified backup")
+            if out is not None:
+                return out
         if not verified:
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
             self._commit_braking(perception, x)
@@ -1470,16 +1477,9 @@ class SafetyFilter:
         if sol.status != "ok" and occ is not None and self.config.untrackable_continuation:
             # the same maneuver re-planned from the perceived state, if braking at the limit
             # would stop the car in the predicted path and it does not
-            kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
-            if kept is not None:
-                return (
-                    kept,
-                    "infeasible",
-                    (
-                        "backup not trackable: continuing the committed maneuver (braking at "
-                        "the limit would stop in the predicted path)"
-                    ),
-                )
+            out = continued("backup not trackable")
+            if out is not None:
+                return out
         if sol.status != "ok":
             # the MPC's own fallback would replay the refused candidate's plan: brake instead,
             # and commit that braking: the car leaves the old backup (a pass, say), whose
