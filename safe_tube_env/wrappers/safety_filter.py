@@ -1449,17 +1449,24 @@ class SafetyFilter:
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
-        if not verified and occ is not None:
+
+        def continued(why: str) -> tuple[MPCSolution, str, str] | None:
+            """The continuation of :meth:`_continue_pass` with its reason, or ``None``."""
+            assert occ is not None
             kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
-            if kept is not None:
-                return (
-                    kept,
-                    "infeasible",
-                    (
-                        "no verified backup: continuing the committed maneuver (braking at the "
-                        "limit would stop in the predicted path)"
-                    ),
-                )
+            if kept is None:
+                return None
+            return (
+                kept,
+                "infeasible",
+                f"{why}: continuing the committed maneuver (braking at the limit would stop in "
+                "the predicted path)",
+            )
+
+        if not verified and occ is not None:
+            out = continued("no verified backup")
+            if out is not None:
+                return out
         if not verified:
             sol = replace(candidate, u=self._braking_input(perception, x), status="infeasible")
             self._commit_braking(perception, x)
@@ -1470,16 +1477,9 @@ class SafetyFilter:
         if sol.status != "ok" and occ is not None and self.config.untrackable_continuation:
             # the same maneuver re-planned from the perceived state, if braking at the limit
             # would stop the car in the predicted path and it does not
-            kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
-            if kept is not None:
-                return (
-                    kept,
-                    "infeasible",
-                    (
-                        "backup not trackable: continuing the committed maneuver (braking at "
-                        "the limit would stop in the predicted path)"
-                    ),
-                )
+            out = continued("backup not trackable")
+            if out is not None:
+                return out
         if sol.status != "ok":
             # the MPC's own fallback would replay the refused candidate's plan: brake instead,
             # and commit that braking: the car leaves the old backup (a pass, say), whose
@@ -1545,7 +1545,9 @@ class SafetyFilter:
         braking at the limit meets it and the rest of the committed backup does not (its
         remaining keep-speed or accelerating phase, then braking at the backup's rate; only the
         braking once the pass phase is over), that maneuver is tracked by the MPC and committed
-        as the backup. ``None`` otherwise (or if the MPC cannot track it).
+        as the backup. ``None`` otherwise. If the MPC cannot track the maneuver, ``None`` as
+        well, or, with ``ShieldConfig.untrackable_continuation``, the maneuver's acceleration
+        with the lane-holding steering of :meth:`_braking_input` (unverified).
         """
         now = perception.time
         if self._backup is None:
@@ -1610,6 +1612,10 @@ class SafetyFilter:
         self, perception: Perception, x: FloatArray, accel: float | None = None
     ) -> FloatArray:
         """Maximum braking with a lane-holding steering law (the last resort), physical (2,).
+
+        ``accel`` replaces the maximum braking by another longitudinal command, m/s² (a
+        continued maneuver the MPC cannot track, :meth:`_continue_pass`); clipped to the
+        actuator limits like the steering.
 
         The heading it steers on is the perceived one minus the heading centre ``c`` of this
         step's tube Z (0 for the nominal filter or a centred W). A perception heading bias ``b``
