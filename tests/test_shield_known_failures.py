@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import pytest
+from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.wrappers import TubeMPCShield
@@ -52,18 +52,11 @@ collision: the shield must keep the car safe under any policy, also past that ti
 
 
 def _replay(seed: int, actions: list[list[float]]) -> tuple[bool, float]:
-    """(collision, time of the last step in s) of the actions replayed through the shield."""
+    """(collision, its time or the last step's in s) of the actions replayed through the shield."""
     env = TubeMPCShield(gym.make(RECORD["env_id"], noise=RECORD["noise"]))
     try:
         env.reset(seed=seed)
-        collided, t = False, 0.0
-        for a in [*actions, *[actions[-1]] * EXTRA_STEPS]:
-            _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
-            t = float(info["time"])
-            collided = collided or bool(info["collision"])
-            if term or trunc:
-                break
-        return collided, t
+        return step_actions(env, actions, EXTRA_STEPS)
     finally:
         env.close()
 

@@ -29,8 +29,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
+from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents.sb3 import make_env
@@ -60,16 +60,7 @@ def _replay(episode: dict[str, Any], continuation: bool) -> tuple[bool, float]:
             env.reset(seed=0)
             env.unwrapped.np_random.bit_generator.state = copy.deepcopy(start["rng_state"])
             env.reset()
-        actions = start["actions"]
-        t = 0.0
-        for a in [*actions, *[actions[-1]] * EXTRA_STEPS]:
-            _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
-            t = float(info["time"])
-            if info["collision"]:
-                return True, t
-            if term or trunc:
-                break
-        return False, t
+        return step_actions(env, start["actions"], EXTRA_STEPS)
     finally:
         env.close()
 
