@@ -17,6 +17,7 @@ from safe_tube_env.planning import (
     Road,
     Segment,
     emergency_stop_plan,
+    first_conflict_steps,
     frenet_to_cartesian,
 )
 from safe_tube_env.prediction import Occupancy, predict
@@ -402,6 +403,77 @@ def test_emergency_stop_collision_verdict_matches_brute_force() -> None:
         else:
             assert plan.reason == free.reason
     assert 0 < n_hit < 40  # both verdicts exercised
+
+
+def _static_boxes(boxes: list[tuple[float, float, float, float]], n_steps: int) -> Occupancy:
+    """Cars standing still (centre x, y, length, width), one polygon per car and step."""
+    rects = np.stack([rectangle_corners(np.array([x, y]), 0.0, ln, w) for x, y, ln, w in boxes])
+    return Occupancy(
+        polygons=np.repeat(rects[None], n_steps, axis=0),
+        times=0.1 * np.arange(1, n_steps + 1, dtype=np.float64),
+        dt=0.1,
+        short_term_steps=5,
+    )
+
+
+def test_first_conflict_steps_match_the_closed_form_on_standing_cars() -> None:
+    # keep 10 m/s along the lane for the whole 4 s: the front is at 10 t + L / 2
+    ego = FrenetState(s=0.0, s_dot=10.0, d=0.0)
+    plan = emergency_stop_plan(ego, TWO_LANES, cruise_time=4.0)
+    n_t = plan.t.size
+    np.testing.assert_allclose(plan.x, 10.0 * plan.t, atol=1e-9)
+    length, width = 5.0, 2.0
+    # ahead in the lane, its rear at 23.3 m; in the next lane; overlapping at the start
+    occ = _static_boxes([(25.8, 0.0, 5.0, 2.0), (40.0, 4.0, 5.0, 2.0), (2.0, 0.5, 4.0, 2.0)], 40)
+    got = first_conflict_steps(plan, occ, length, width)
+    # the footprint at t_k meets a standing car (the same set in steps k and k + 1) once
+    # 10 t_k + 2.5 >= 23.3, i.e. t_k >= 2.08 s: k = 21
+    k_ahead = int(np.ceil((25.8 - 2.5 - 0.5 * length) / (10.0 * 0.1)))
+    assert got.tolist() == [k_ahead, n_t, 1]
+    assert got.dtype == np.int64
+
+
+def test_first_conflict_steps_match_brute_force_per_obstacle() -> None:
+    rng = np.random.default_rng(5)
+    n_met = 0
+    for _ in range(25):
+        obs = [
+            PerceivedObstacle(
+                np.array(
+                    [
+                        rng.uniform(5.0, 60.0),
+                        rng.uniform(-3.0, 6.0),
+                        rng.uniform(0.0, 10.0),
+                        rng.uniform(-np.pi, np.pi),
+                    ]
+                ),
+                rng.uniform(3.5, 6.0),
+                rng.uniform(1.6, 2.2),
+                None,
+            )
+            for _ in range(int(rng.integers(1, 6)))
+        ]
+        occ = predict(obs, 4.0, 0.1)
+        ego = FrenetState(s=0.0, s_dot=rng.uniform(0.0, 20.0), d=rng.uniform(-0.8, 4.5))
+        length, width = rng.uniform(4.0, 7.0), rng.uniform(1.8, 2.6)
+        plan = emergency_stop_plan(
+            ego, TWO_LANES, ego_length=length, ego_width=width, cruise_time=rng.uniform(0, 3)
+        )
+        got = first_conflict_steps(plan, occ, length, width)
+        fp = rectangle_corners(np.stack((plan.x, plan.y), -1), plan.theta, length, width)
+        for i in range(occ.n_obstacles):
+            polys = occ.of_obstacle(i)
+            first = plan.t.size
+            for k in range(1, plan.t.size):
+                steps = [j for j in (k, k + 1) if j <= occ.n_steps]
+                if any(np.any(polygons_overlap(fp[k], polys[j - 1])) for j in steps):
+                    first = k
+                    break
+            assert got[i] == first
+            n_met += first < plan.t.size
+        # all obstacles together: the plan collides iff one obstacle is met
+        assert _collides(plan, occ, length, width) == bool(np.any(got < plan.t.size))
+    assert n_met > 5
 
 
 def test_emergency_stop_plan_matches_numpy_formulas() -> None:

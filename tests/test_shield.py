@@ -430,9 +430,11 @@ def test_lost_pass_is_continued_where_braking_at_the_limit_stops_in_the_path() -
             g = copy.deepcopy(filt)
             mpc, _, _ = g._lazy()
             occ = predict(per.obstacles, cfg.horizon, cfg.dt, g.prediction_config)
-            kept = g._continue_pass(per, mpc, x0, x0, X_c, W, occ, 0.3)
-            if kept is None:
+            out = g._continue_pass(per, mpc, x0, x0, X_c, W, occ, 0.3)
+            if out is None:
                 continue
+            kept, why = out
+            assert why == "braking at the limit would stop in the predicted path"
             continued += 1
             assert limit_hit  # the last resort's braking would have been hit
             assert kept.status == "infeasible" and kept.u[0] > -6.0

@@ -19,7 +19,8 @@ tracked it first tries the continuation (:meth:`SafetyFilter._continue_pass
 <safe_tube_env.wrappers.safety_filter.SafetyFilter._continue_pass>`), and a continuation the MPC
 cannot track is driven with the maneuver's acceleration and the last resort's lane-holding
 steering, unverified like the braking it replaces (``ShieldConfig.untrackable_continuation``,
-off by default until the benchmarks are rerun with it; the replays also collide without it).
+on by default since stop 22). The replays still collide without it, also with
+``least_bad_continuation`` (which postpones the PPO collision by 0.05 s only).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from replay_actions import step_actions
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents.sb3 import make_env
 from safe_tube_env.wrappers import ShieldConfig
+from safe_tube_env.wrappers.safety_filter import replace_config
 
 DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
@@ -46,11 +48,12 @@ EXTRA_STEPS = 60
 collision)."""
 
 
-def _replay(episode: dict[str, Any], continuation: bool) -> tuple[bool, float]:
-    """(collision, time of the last step in s) of the episode replayed through the shield."""
-    cfg = ShieldConfig(
-        correction_penalty=RECORD["correction_penalty"], untrackable_continuation=continuation
-    )
+def _replay(episode: dict[str, Any], **changes: bool) -> tuple[bool, float]:
+    """(collision, time of the last step in s) of the episode replayed through the shield.
+
+    ``changes`` are :class:`ShieldConfig` fields set against the defaults.
+    """
+    cfg = replace_config(ShieldConfig(correction_penalty=RECORD["correction_penalty"]), **changes)
     env = make_env(shield=True, shield_config=cfg, noise=RECORD["noise"], max_episode_steps=None)
     try:
         start = episode["replay"]
@@ -66,17 +69,29 @@ def _replay(episode: dict[str, Any], continuation: bool) -> tuple[bool, float]:
 
 
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+@pytest.mark.parametrize("least_bad", [True, False], ids=["least-bad", "no-least-bad"])
 def test_untrackable_continuation_avoids_the_recorded_training_collision(
-    episode: dict[str, Any],
+    episode: dict[str, Any], least_bad: bool
 ) -> None:
-    collided, t = _replay(episode, continuation=True)
+    """The default shield, and the untrackable continuation alone, avoid the collision."""
+    collided, t = _replay(episode, least_bad_continuation=least_bad)
     assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
 
 
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
-def test_the_default_shield_reproduces_the_recorded_training_collision(
+def test_the_recording_shield_reproduces_the_recorded_training_collision(
     episode: dict[str, Any],
 ) -> None:
-    """The recording is replayed exactly (the default is the shield it was recorded with)."""
-    collided, t = _replay(episode, continuation=False)
+    """The recording is replayed exactly with the shield it was recorded with (both
+    continuations off)."""
+    collided, t = _replay(episode, untrackable_continuation=False, least_bad_continuation=False)
     assert collided and t == pytest.approx(episode["collision_time_s"])
+
+
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+def test_the_least_bad_continuation_alone_does_not_avoid_the_training_collision(
+    episode: dict[str, Any],
+) -> None:
+    """Control: without the untrackable continuation the car still meets the crossing car."""
+    collided, _ = _replay(episode, untrackable_continuation=False)
+    assert collided

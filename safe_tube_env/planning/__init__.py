@@ -16,6 +16,7 @@ from safe_tube_env.planning.frenet_planner import (
     Plan,
     PlannerConfig,
     emergency_stop_plan,
+    first_conflict_steps,
 )
 from safe_tube_env.planning.polynomials import (
     jerk_cost,
@@ -39,6 +40,7 @@ __all__ = [
     "Segment",
     "cartesian_to_frenet",
     "emergency_stop_plan",
+    "first_conflict_steps",
     "frenet_to_cartesian",
     "jerk_cost",
     "polyval",

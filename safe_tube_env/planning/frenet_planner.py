@@ -73,6 +73,7 @@ __all__ = [
     "Plan",
     "PlannerConfig",
     "emergency_stop_plan",
+    "first_conflict_steps",
 ]
 
 #: Names of the rejection codes in :attr:`Candidates.reason` (index = code).
@@ -1696,3 +1697,75 @@ def emergency_stop_plan(
         candidates=None,
         best_index=-1,
     )
+
+
+def first_conflict_steps(
+    plan: Plan,
+    occupancy: Occupancy,
+    ego_length: float = 5.0,
+    ego_width: float = 2.0,
+    config: PlannerConfig | None = None,
+) -> NDArray[np.int64]:
+    """The first plan step at which the footprint meets each obstacle's occupancy.
+
+    The collision test is the planner's (:func:`collision_and_clearance`: the footprint at
+    ``t_k`` against the occupancy of steps ``k`` and ``k + 1``, with ``config``'s
+    ``collision_margin``), applied to one obstacle at a time. A plan's prefix ``t_0..t_k``
+    meets an obstacle iff some step ``<= k`` does, so the first step is found by bisection on
+    the prefix length. The safety shield ranks plans that all collide with it (the least bad
+    last resort).
+
+    Parameters
+    ----------
+    plan : Plan
+        Trajectory on the grid ``t_k = k dt``, ``k = 0..N``.
+    occupancy : Occupancy
+        Predicted occupancy, with ``config.dt`` steps.
+    ego_length, ego_width : float, optional
+        Footprint checked along the plan, m (the caller adds its margins).
+    config : PlannerConfig, optional
+        Supplies ``dt``, ``collision_margin`` and ``dist_floor``.
+
+    Returns
+    -------
+    ndarray of int64, shape (occupancy.n_obstacles,)
+        For obstacle ``i``, the first step ``k`` in ``1..N`` whose footprint meets its
+        occupancy, or ``N + 1`` if none does (a later first conflict is a larger number).
+
+    Raises
+    ------
+    ValueError
+        If the occupancy's step differs from ``config.dt``.
+    """
+    cfg = PlannerConfig() if config is None else config
+    n_t = int(plan.t.shape[0])
+    out = np.full(occupancy.n_obstacles, n_t, dtype=np.int64)
+    pose = (
+        np.ascontiguousarray(plan.x, dtype=np.float64)[None],
+        np.ascontiguousarray(plan.y, dtype=np.float64)[None],
+        np.ascontiguousarray(plan.theta, dtype=np.float64)[None],
+    )
+    active = np.ones(1, dtype=np.bool_)
+    for i in range(occupancy.n_obstacles):
+        arr = _occupancy_arrays(occupancy.select([i]), cfg.dt)
+
+        def meets(k: int, arr: _OccupancyArrays = arr) -> bool:
+            x, y, th = (np.ascontiguousarray(p[:, : k + 1]) for p in pose)
+            collide, _ = collision_and_clearance(
+                x, y, th, active, 0.5 * ego_length, 0.5 * ego_width, arr.polygons,
+                arr.normals, arr.centres, arr.radii, arr.group_start, arr.group_centre,
+                arr.group_radius, arr.group_spread, cfg.collision_margin, cfg.dist_floor,
+            )  # fmt: skip
+            return bool(collide[0])
+
+        if n_t < 2 or not meets(n_t - 1):
+            continue
+        lo, hi = 0, n_t - 1  # the prefix to lo is clear, the one to hi meets the obstacle
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if meets(mid):
+                hi = mid
+            else:
+                lo = mid
+        out[i] = hi
+    return out

@@ -81,7 +81,11 @@ from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, st
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan, PlannerConfig
 from safe_tube_env.planning.frenet import cartesian_to_frenet
-from safe_tube_env.planning.frenet_planner import emergency_stop_plan
+from safe_tube_env.planning.frenet_planner import (
+    COLLISION,
+    emergency_stop_plan,
+    first_conflict_steps,
+)
 from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
 
 FloatArray = NDArray[np.float64]
@@ -239,8 +243,19 @@ class ShieldConfig:
         the braking it replaces). Braking at the limit committed the braking and gave up a
         pass that was clearing a crossing; in the two shielded training collisions of stop 21
         the car then stopped in the crossing car's path; with this on, both replays pass
-        (``tests/test_shield_training_collisions.py``). Off by default until the benchmarks are
-        rerun with it.
+        (``tests/test_shield_training_collisions.py``). On by default since stop 22 (the
+        benchmarks of the README are measured with it).
+    least_bad_continuation : bool
+        When braking at the limit and continuing the lost backup's maneuver both meet the
+        predicted occupancy (:meth:`SafetyFilter._continue_pass`), continue if that is the
+        less bad of the two: no car's occupancy is met earlier than braking meets it, and one's
+        later or not at all (:func:`~safe_tube_env.planning.frenet_planner.first_conflict_steps`).
+        Off, the car brakes at the limit whenever continuing meets the occupancy. In the one
+        shielded validation collision of stop 21 (seed 2000019, an eval-time shield around a
+        SAC agent) a faster car coming up in the next lane made both plans meet its sound
+        short-term set at 0.4 s; braking also stopped the car in the crossing car's path (met
+        at 1.6 s), the pass did not meet it, and braking was chosen: the crossing car hit the
+        stopping ego (``tests/test_shield_known_failures.py``).
     """
 
     robust: bool = True
@@ -262,7 +277,8 @@ class ShieldConfig:
     correction_penalty: float = 0.0
     plan_rescue: bool = True
     accelerating_backups: str = "policy"
-    untrackable_continuation: bool = False
+    untrackable_continuation: bool = True
+    least_bad_continuation: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -1456,12 +1472,7 @@ class SafetyFilter:
             kept = self._continue_pass(perception, mpc, x, x_nom, X_c, W, occ, margin)
             if kept is None:
                 return None
-            return (
-                kept,
-                "infeasible",
-                f"{why}: continuing the committed maneuver (braking at the limit would stop in "
-                "the predicted path)",
-            )
+            return kept[0], "infeasible", f"{why}: continuing the committed maneuver ({kept[1]})"
 
         if not verified and occ is not None:
             out = continued("no verified backup")
@@ -1533,7 +1544,7 @@ class SafetyFilter:
         W: DisturbanceBound,
         occ: Occupancy,
         margin: float,
-    ) -> MPCSolution | None:
+    ) -> tuple[MPCSolution, str] | None:
         """The last resort's choice between braking at the limit and continuing a lost backup.
 
         A committed backup that no longer verifies (a new perception of the crossing car, say)
@@ -1545,9 +1556,16 @@ class SafetyFilter:
         braking at the limit meets it and the rest of the committed backup does not (its
         remaining keep-speed or accelerating phase, then braking at the backup's rate; only the
         braking once the pass phase is over), that maneuver is tracked by the MPC and committed
-        as the backup. ``None`` otherwise. If the MPC cannot track the maneuver, ``None`` as
-        well, or, with ``ShieldConfig.untrackable_continuation``, the maneuver's acceleration
-        with the lane-holding steering of :meth:`_braking_input` (unverified).
+        as the backup. With ``ShieldConfig.least_bad_continuation`` it is also taken when both
+        meet the occupancy and continuing is the less bad (:meth:`_less_bad`). ``None``
+        otherwise. If the MPC cannot track the maneuver, ``None`` as well, or, with
+        ``ShieldConfig.untrackable_continuation``, the maneuver's acceleration with the
+        lane-holding steering of :meth:`_braking_input` (unverified).
+
+        Returns
+        -------
+        tuple of (MPCSolution, str) or None
+            The solution (status ``infeasible``) and why the maneuver was continued.
         """
         now = perception.time
         if self._backup is None:
@@ -1576,8 +1594,17 @@ class SafetyFilter:
             cruise_time=cruise,
             cruise_accel=self._backup_cruise_accel,
         )
+        why = "braking at the limit would stop in the predicted path"
         if not cont.feasible:
-            return None
+            if not (
+                self.config.least_bad_continuation
+                and self._less_bad(cont, brake, occ, length, width)
+            ):
+                return None
+            why = (
+                "braking at the limit and continuing both meet the predicted occupancy; "
+                "continuing meets no car's earlier and one's later"
+            )
         states = cont.states()
         t_rel = self.config.planner.dt * np.arange(len(states), dtype=np.float64)
         x_ref = self._reference(t_rel, states, x_nom)
@@ -1591,7 +1618,27 @@ class SafetyFilter:
             sol = replace(sol, u=self._braking_input(perception, x, accel=a0))
         self._backup = self._shifted(now, states)
         self._backup_a_brake = self._a_brake
-        return replace(sol, status="infeasible")
+        return replace(sol, status="infeasible"), why
+
+    def _less_bad(
+        self, cont: Plan, brake: Plan, occ: Occupancy, length: float, width: float
+    ) -> bool:
+        """Whether continuing is the less bad of two plans that both meet the occupancy.
+
+        Both must be rejected for a collision alone (not off the road, say). Per car, the first
+        plan step whose footprint (``length`` x ``width``, m, margins included) meets its
+        predicted occupancy is compared (:func:`first_conflict_steps`): continuing is less bad
+        when it meets no car earlier than braking does and one later or never (Pareto
+        dominance). A car both plans meet equally early, like a faster car coming up in the
+        next lane whose sound set reaches the ego's lane whatever the ego does, then does not
+        decide; a car only braking meets, the crossing car the ego would stop in front of, does.
+        """
+        if cont.reason != COLLISION or brake.reason != COLLISION:
+            return False
+        cfg = self.config.planner
+        t_cont = first_conflict_steps(cont, occ, length, width, cfg)
+        t_brake = first_conflict_steps(brake, occ, length, width, cfg)
+        return bool(np.all(t_cont >= t_brake) and np.any(t_cont > t_brake))
 
     def _update_brake(self, sol: MPCSolution) -> None:
         """Deceleration of the backups: 90 % of what the MPC can command with its tube.
