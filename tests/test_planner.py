@@ -366,26 +366,31 @@ def test_cached_occupancy_gives_the_same_plans_as_a_fresh_one() -> None:
         fp._occupancy_arrays(occ, 0.2)
 
 
+def _random_obstacles(rng: np.random.Generator, n_max: int) -> list[PerceivedObstacle]:
+    """1..n_max cars ahead of and around a car at the origin, without lanes."""
+    return [
+        PerceivedObstacle(
+            np.array(
+                [
+                    rng.uniform(5.0, 60.0),
+                    rng.uniform(-3.0, 6.0),
+                    rng.uniform(0.0, 10.0),
+                    rng.uniform(-np.pi, np.pi),
+                ]
+            ),
+            rng.uniform(3.5, 6.0),
+            rng.uniform(1.6, 2.2),
+            None,
+        )
+        for _ in range(int(rng.integers(1, n_max + 1)))
+    ]
+
+
 def test_emergency_stop_collision_verdict_matches_brute_force() -> None:
     rng = np.random.default_rng(11)
     n_hit = 0
     for _ in range(40):
-        obs = [
-            PerceivedObstacle(
-                np.array(
-                    [
-                        rng.uniform(5.0, 60.0),
-                        rng.uniform(-3.0, 6.0),
-                        rng.uniform(0.0, 10.0),
-                        rng.uniform(-np.pi, np.pi),
-                    ]
-                ),
-                rng.uniform(3.5, 6.0),
-                rng.uniform(1.6, 2.2),
-                None,
-            )
-            for _ in range(int(rng.integers(1, 7)))
-        ]
+        obs = _random_obstacles(rng, 6)
         occ = predict(obs, 4.0, 0.1)
         ego = FrenetState(s=0.0, s_dot=rng.uniform(0.0, 25.0), d=rng.uniform(-0.8, 4.5))
         length, width = rng.uniform(4.0, 7.0), rng.uniform(1.8, 2.6)
@@ -437,22 +442,7 @@ def test_first_conflict_steps_match_brute_force_per_obstacle() -> None:
     rng = np.random.default_rng(5)
     n_met = 0
     for _ in range(25):
-        obs = [
-            PerceivedObstacle(
-                np.array(
-                    [
-                        rng.uniform(5.0, 60.0),
-                        rng.uniform(-3.0, 6.0),
-                        rng.uniform(0.0, 10.0),
-                        rng.uniform(-np.pi, np.pi),
-                    ]
-                ),
-                rng.uniform(3.5, 6.0),
-                rng.uniform(1.6, 2.2),
-                None,
-            )
-            for _ in range(int(rng.integers(1, 6)))
-        ]
+        obs = _random_obstacles(rng, 5)
         occ = predict(obs, 4.0, 0.1)
         ego = FrenetState(s=0.0, s_dot=rng.uniform(0.0, 20.0), d=rng.uniform(-0.8, 4.5))
         length, width = rng.uniform(4.0, 7.0), rng.uniform(1.8, 2.6)
