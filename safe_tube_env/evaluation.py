@@ -35,7 +35,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 SCENARIOS = ("overtake", "intersection", "curve")
-CONTROLLERS = ("nominal", "tube", "tube-oracle")
+CONTROLLERS = ("nominal", "tube", "tube-oracle", "paper-nominal", "paper-tube")
+"""Benchmark rows: the full stack (``nominal``, ``tube``, ``tube-oracle``: with the backup
+layer) and the paper's pipeline alone (``paper-*``: prediction, Frenet plan, IRIS, GP W and the
+nominal or tube MPC, without the backup check and its continuation rules)."""
 DEFAULT_MAX_STEPS = 400  # steps per episode (0.05 s each) when a job does not say
 NOISES = ("paper", "strong", "extreme")
 
@@ -171,6 +174,16 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         agent = TubeMPCAgent(env)
     elif controller == "tube-oracle":
         agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
+    elif controller in ("paper-nominal", "paper-tube"):
+        paper = ShieldConfig(
+            backup_check=False,
+            plan_rescue=False,
+            untrackable_continuation=False,
+            least_bad_continuation=False,
+            accelerating_backups="never",
+        )
+        cls = TubeMPCAgent if controller == "paper-tube" else NominalMPCAgent
+        agent = cls(env, paper)
     else:
         raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
     model = KinematicBicycle(float(base.config.wheelbase))
@@ -179,7 +192,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     collision = offroad = False
     min_gap = float("inf")
     speeds: list[float] = []
-    fallback = infeasible = 0
+    fallback = infeasible = continued = 0
     contained = checked = 0
     covered = cov_checked = 0
     timings: dict[str, list[float]] = {}
@@ -223,6 +236,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
             timings.setdefault(key, []).append(float(val))
         fallback += res.status == "fallback"
         infeasible += res.status == "infeasible"
+        continued += "continuation of the previous plan" in res.reason
         obs, _, term, trunc, info = env.step(action)
         n_steps += 1
         xt = info["true_state"]
@@ -275,6 +289,8 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "pass_time": pass_time,
         "fallback_steps": fallback,
         "infeasible_steps": infeasible,
+        "continuation_steps": continued,
+        "w_outside_steps": cov_checked - covered,
         "containment": contained / checked if checked else None,
         "coverage": covered / cov_checked if cov_checked else None,
         "timing_ms": {k: 1e3 * float(np.median(v)) for k, v in timings.items()},

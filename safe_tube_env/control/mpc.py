@@ -453,6 +453,10 @@ class MPCSolution:
         QP objective (``nan`` when not ``"ok"``).
     solver : str
         Backend used.
+    tube : TubeSet or None
+        The tube (gain, ``Z``, ``W``) the solve used; a later solve can be given it
+        (``solve(..., tube=...)``) to keep the constraints of this one (the continuation of
+        :class:`~safe_tube_env.wrappers.safety_filter.SafetyFilter`).
     """
 
     u: FloatArray
@@ -468,6 +472,7 @@ class MPCSolution:
     u_in_bounds: bool
     cost: float
     solver: str
+    tube: TubeSet | None = None
 
 
 # ---------------------------------------------------------------------------- geometry helpers
@@ -1509,6 +1514,9 @@ class _LTVMPC:
         terminal_set: HPolytope | None = None,
         state_sets: Mapping[int, HPolytope] | None = None,
         face_steps: NDArray[np.bool_] | None = None,
+        tube: TubeSet | None = None,
+        shift_on_failure: bool = True,
+        terminal_equality: bool = False,
     ) -> MPCSolution:
         """Solve the MPC for the current (perceived) state; never raises on infeasibility.
 
@@ -1542,6 +1550,22 @@ class _LTVMPC:
             entries of the returned ``constraints.b_tight`` are ``+inf``. Default: every face
             at every step. Rows active at no step are dropped (``constraints`` then lists the
             others only).
+        tube : TubeSet, optional
+            Use this tube (gain ``K``, ``Z`` and its initial-constraint generators) instead of
+            the one :meth:`tube` gives for ``x_ref[0]`` and ``W`` (``W`` is then not used). A
+            previous solve's ``MPCSolution.tube`` keeps that solve's tightening exactly, which
+            the recursive-feasibility argument of the shifted solution needs
+            (``docs/tube_mpc.md``).
+        terminal_equality : bool, default False
+            End the nominal on the reference, ``xbar_N = x_ref_N``, as equality rows of the
+            QP (solved exactly by the active-set backends; a pair of opposite inequalities
+            would hold only to the solver's primal tolerance). The terminal set of the
+            recursive-feasibility argument (``docs/tube_mpc.md``).
+        shift_on_failure : bool, default True
+            On an infeasible QP, fall back to the shifted previous plan (status
+            ``"fallback"``, advancing it) or to braking (``"infeasible"``). ``False`` reports
+            ``"infeasible"`` and leaves the previous plan untouched, for a caller that has
+            another QP to try before falling back.
 
         Returns
         -------
@@ -1560,8 +1584,8 @@ class _LTVMPC:
             )
         if X_c.dim != 2:
             raise ValueError(f"X_c must be a 2-D HPolytope, got dimension {X_c.dim}")
-        if self.robust and W is None:
-            raise ValueError("TubeMPC.solve needs a disturbance set W")
+        if self.robust and W is None and tube is None:
+            raise ValueError("TubeMPC.solve needs a disturbance set W (or a tube)")
         if face_steps is not None:
             face_steps = np.asarray(face_steps)
             if face_steps.dtype != np.bool_ or face_steps.shape != (N + 1, X_c.n_constraints):
@@ -1578,7 +1602,7 @@ class _LTVMPC:
         th_ref0 = float(xr[0, 3])
         x0[3] = th_ref0 + ((float(x0[3]) - th_ref0 + math.pi) % (2.0 * math.pi) - math.pi)
         try:
-            ts = self.tube(xr[0, 2], xr[0, 3], W)
+            ts = tube if tube is not None else self.tube(xr[0, 2], xr[0, 3], W)
         except ValueError:
             ts = self.tube(xr[0, 2], xr[0, 3], None)
             return self._fallback(x0, xr, ts, {"z_s": time.perf_counter() - t0}, None)
@@ -1589,6 +1613,8 @@ class _LTVMPC:
         lookahead = cfg.lookahead_time > 0.0
         args = (x0, xr, ur, X_c, ts, u_target, terminal_set, state_sets)
         cons = self._assemble(*args, lookahead, face_steps)
+        if terminal_equality:
+            self._ws.set_equalities(self._S_view[N], -self._s_view[N])
         t2 = time.perf_counter()
         timings["assembly_s"] = t2 - t1
         opts = dict(cfg.solver_options)
@@ -1597,10 +1623,12 @@ class _LTVMPC:
         if lookahead and (not res.found or res.x is None):
             # the drift look-ahead is a viability margin, not a constraint of the problem
             cons = self._assemble(*args, False, face_steps)
+            if terminal_equality:
+                self._ws.set_equalities(self._S_view[N], -self._s_view[N])
             res = solve_qp(self._ws, cfg.solver, opts)
             timings["solve_s"] += res.solve_s
         if not res.found or res.x is None:
-            return self._fallback(x0, xr, ts, timings, cons)
+            return self._fallback(x0, xr, ts, timings, cons, shift_on_failure)
         return self._extract(res.x, x0, xr, ur, ts, timings, cons)
 
     # ------------------------------------------------------------------ internals
@@ -1898,6 +1926,7 @@ class _LTVMPC:
             u_in_bounds=in_bounds,
             cost=cost,
             solver=cfg.solver,
+            tube=ts,
         )
 
     def _fallback(
@@ -1907,6 +1936,7 @@ class _LTVMPC:
         ts: TubeSet,
         timings: dict[str, float],
         cons: TightenedConstraints | None,
+        shift: bool = True,
     ) -> MPCSolution:
         cfg = self.config
         N = cfg.horizon
@@ -1916,7 +1946,7 @@ class _LTVMPC:
         timings.setdefault("solve_s", 0.0)
         plan = self._plan
         status: Status
-        if plan is not None and plan.used + 1 < N:
+        if shift and plan is not None and plan.used + 1 < N:
             plan.used += 1
             j = plan.used
             ubar = np.vstack([plan.ubar[j:], np.repeat(plan.ubar[-1:], j, axis=0)])
@@ -1924,7 +1954,8 @@ class _LTVMPC:
             u_raw = ubar[0] + K @ (x0 - xbar[0])
             status = "fallback"
         else:
-            self._plan = None
+            if shift:
+                self._plan = None
             dx = x0 - xr[0]
             e_lat = -np.sin(xr[0, 3]) * dx[0] + np.cos(xr[0, 3]) * dx[1]
             delta = cfg.fallback_heading_gain * float(_wrap(xr[0, 3] - x0[3])) - np.arctan2(
@@ -1950,6 +1981,7 @@ class _LTVMPC:
             u_in_bounds=in_bounds,
             cost=float("nan"),
             solver=cfg.solver,
+            tube=ts,
         )
 
 

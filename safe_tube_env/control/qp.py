@@ -113,6 +113,10 @@ class QPWorkspace:
     G : ndarray, shape (n_ineq, n_var)
     h : ndarray, shape (n_ineq,)
     lb, ub : ndarray, shape (n_var,)
+    A : ndarray, shape (n_eq, n_var)
+        Equality rows ``A z = b`` (``n_eq = 0``: none); the caller sets them with
+        :meth:`set_equalities` after :meth:`ensure`.
+    b : ndarray, shape (n_eq,)
     """
 
     n_var: int = 0
@@ -123,9 +127,27 @@ class QPWorkspace:
     h: FloatArray = field(default_factory=lambda: np.zeros(0))
     lb: FloatArray = field(default_factory=lambda: np.zeros(0))
     ub: FloatArray = field(default_factory=lambda: np.zeros(0))
+    A: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    b: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    def set_equalities(self, A: FloatArray, b: FloatArray) -> None:
+        """Set the equality rows ``A z = b`` (shape ``(n_eq, n_var)``, ``(n_eq,)``)."""
+        A = np.asarray(A, dtype=float)
+        b = np.asarray(b, dtype=float)
+        if A.ndim != 2 or A.shape[1] != self.n_var or b.shape != (A.shape[0],):
+            raise ValueError(
+                f"equality rows must be ({A.shape[0] if A.ndim == 2 else '?'}, {self.n_var}) "
+                f"with a matching b, got {A.shape} and {b.shape}"
+            )
+        self.A, self.b = A, b
 
     def ensure(self, n_var: int, n_ineq: int) -> None:
-        """Make the arrays ``(n_var, n_ineq)``-shaped (reallocating only on a change)."""
+        """Make the arrays ``(n_var, n_ineq)``-shaped (reallocating only on a change).
+
+        The equality rows are cleared (set them again with :meth:`set_equalities`).
+        """
+        self.A = np.zeros((0, n_var))
+        self.b = np.zeros(0)
         if n_var != self.n_var:
             self.n_var = n_var
             self.P = np.zeros((n_var, n_var))
@@ -192,13 +214,17 @@ def solve_qp(
         kwargs.update(options)
     G = ws.G if ws.n_ineq > 0 else None
     h = ws.h if ws.n_ineq > 0 else None
+    n_eq = ws.A.shape[0] if ws.A.shape[1] == ws.n_var else 0
+    A = ws.A if n_eq > 0 else None
+    b = ws.b if n_eq > 0 else None
     P: FloatArray | scipy.sparse.csc_matrix = ws.P
     t0 = time.perf_counter()
     if solver in _SPARSE_SOLVERS:  # they need CSC; converting here avoids qpsolvers' warning
         P = scipy.sparse.csc_matrix(ws.P)
         G = scipy.sparse.csc_matrix(G) if G is not None else None
+        A = scipy.sparse.csc_matrix(A) if A is not None else None
     try:
-        x = qpsolvers.solve_qp(P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+        x = qpsolvers.solve_qp(P, ws.q, G, h, A=A, b=b, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
     except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
         x = None
     solve_s = time.perf_counter() - t0
@@ -207,4 +233,6 @@ def solve_qp(
     viol = max(float(np.max(ws.lb - x, initial=0.0)), float(np.max(x - ws.ub, initial=0.0)))
     if ws.n_ineq > 0:
         viol = max(viol, float(np.max(ws.G @ x - ws.h, initial=0.0)))
+    if n_eq > 0:
+        viol = max(viol, float(np.max(np.abs(ws.A @ x - ws.b), initial=0.0)))
     return QPResult(np.asarray(x, dtype=float), viol <= tol, solve_s, viol)

@@ -103,7 +103,9 @@ _GP_DEFAULTS: dict[str, Any] = {
     # the perceived residual is time-correlated (slowly drifting perception bias), so the
     # c-sigma box alone under-covers; the online conformal quantile restores the coverage
     "calibration": "conformal",
-    "calibration_level": 0.99,
+    # per output at 1 - 0.01 / 4: the four together at least 0.99 (Bonferroni), the coverage
+    # the tube's premise needs of the joint residual
+    "calibration_level": 0.9975,
     # one quantile per output: the heading outliers of a few hard-steering steps (actuator
     # mismatch grows with the input, which the state inputs cannot explain) would otherwise
     # widen the speed and position bounds as well, until U ⊖ K Z is empty
@@ -245,6 +247,29 @@ class ShieldConfig:
         the car then stopped in the crossing car's path; with this on, both replays pass
         (``tests/test_shield_training_collisions.py``). On by default since stop 22 (the
         benchmarks of the README are measured with it).
+    recursive_feasibility : bool
+        On the plan-tracking steps (no policy command: the full-stack agents, the plan rescue
+        and backup tracking), the MPC ends its nominal on the reference (``xbar_N = x_ref_N``,
+        the terminal set) and an accepted solve is remembered with its reference, tube and
+        region. When the next step's QP is infeasible, the filter solves the *continuation*:
+        the previous reference shifted by one step and extended by the model's step from its
+        end, the previous tube, the previous region's faces for the steps they covered and
+        this step's region for the new last step. The previous solution, shifted, is feasible
+        for it whenever the perceived state stayed in ``xbar_1 ⊕ Z`` and the extended end is
+        admissible (the argument and its assumptions: ``docs/tube_mpc.md``). Off, each step's
+        QP is built from scratch and a lost feasibility falls back to the shifted plan and
+        then to braking.
+    plan_consistency : bool
+        When no new Frenet candidate is feasible, keep the previous plan if the part of it
+        still ahead is clear of the new prediction (:meth:`SafetyFilter._previous_plan_clear`);
+        off, the planner's emergency plan replaces it.
+    plan_keep_min : float
+        Shortest remainder of the previous plan that may be kept, s (default 2.0).
+    plan_tube_margins : bool
+        The planner checks its candidates with the footprint the tube MPC will constrain:
+        grown by the tube's position extent and the sweep over the footprint constraint's
+        heading range (:meth:`SafetyFilter._plan_footprint`); off, grown by the perception
+        error only.
     least_bad_continuation : bool
         When braking at the limit and continuing the lost backup's maneuver both meet the
         predicted occupancy (:meth:`SafetyFilter._continue_pass`), continue if that is the
@@ -279,6 +304,10 @@ class ShieldConfig:
     accelerating_backups: str = "policy"
     untrackable_continuation: bool = True
     least_bad_continuation: bool = True
+    recursive_feasibility: bool = True
+    plan_consistency: bool = True
+    plan_keep_min: float = 2.0
+    plan_tube_margins: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -383,6 +412,31 @@ class FreeRegion:
 
     polytope: HPolytope
     face_steps: BoolArray
+
+
+@dataclass(frozen=True)
+class Continuation:
+    """An accepted plan-tracking solve, kept so the next step can continue it.
+
+    Attributes
+    ----------
+    time : float
+        Perception time of the solve, s.
+    x_ref : ndarray, shape (N + 1, 4)
+        Its reference (the nominal ends on ``x_ref[N]``).
+    u_ref : ndarray, shape (N, 2)
+        Its reference inputs (the linearization points).
+    solution : MPCSolution
+        The solve (its ``tube`` and nominal ``xbar``).
+    region : FreeRegion
+        The region it was solved in.
+    """
+
+    time: float
+    x_ref: FloatArray
+    u_ref: FloatArray
+    solution: MPCSolution
+    region: FreeRegion
 
 
 @dataclass(frozen=True)
@@ -626,6 +680,10 @@ class SafetyFilter:
         # deceleration the committed backup was planned with (None: the last resort's braking)
         self._backup_a_brake: float | None = None
         self._last_x_ref: FloatArray | None = None
+        self._now = 0.0  # perception time of the step being filtered, s
+        self._cont: Continuation | None = None  # the last accepted plan-tracking solve
+        self._solved: dict[int, Continuation] = {}  # this step's terminal-constrained solves
+        self._continued = 0  # steps solved by the continuation in this episode
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
         self._backup_obstacles: PreparedObstacles = PreparedObstacles.from_obstacles([])
         if self._mpc is not None:
@@ -770,6 +828,85 @@ class SafetyFilter:
         out = x.copy()
         out[3] += shift
         return out, c
+
+    def _plan_footprint(
+        self,
+        perception: Perception,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        W: DisturbanceBound,
+        margin: float,
+    ) -> tuple[float, float]:
+        """Length and width of the footprint the planner checks, m.
+
+        The footprint grown by ``margin`` on each side (the perception error and, without a
+        solution yet, nothing of the tube) and, with :attr:`ShieldConfig.plan_tube_margins`,
+        by what the tube MPC's footprint constraint will add: the tube's position extent and
+        the sweep of the car's rectangle over the constraint's heading range
+        ``theta_ref ± spread`` (:func:`~safe_tube_env.control.mpc.tighten_constraints`),
+        ``L/2 sin(spread) + W/2 (cos(spread) - 1)`` sideways and
+        ``W/2 sin(spread) + L/2 (cos(spread) - 1)`` lengthwise. A plan checked with a smaller
+        footprint than the MPC's can pass a car closer than the MPC can certify: the QP then
+        becomes infeasible half way through the maneuver.
+        """
+        length = perception.ego_length + 2.0 * margin
+        width = perception.ego_width + 2.0 * margin
+        if not self.config.plan_tube_margins:
+            return length, width
+        ts = self._tube(mpc, max(float(x[2]), 0.0), float(x[3]), W)
+        if ts is None:
+            return length, width
+        _, _, spread_lo, spread_hi = _tube_bounds(
+            ts.Z_local.center, ts.Z_local.generators, self.mpc_config
+        )
+        phi = min(max(spread_lo, spread_hi), 0.5 * np.pi)
+        half_l, half_w = 0.5 * perception.ego_length, 0.5 * perception.ego_width
+        lat = half_l * np.sin(phi) + half_w * (np.cos(phi) - 1.0)
+        lon = half_w * np.sin(phi) + half_l * (np.cos(phi) - 1.0)
+        lo, hi = ts.Z_local.box_hull()
+        z_lon = float(max(abs(lo[0]), abs(hi[0])))
+        z_lat = float(max(abs(lo[1]), abs(hi[1])))
+        return length + 2.0 * (max(lon, 0.0) + z_lon), width + 2.0 * (max(lat, 0.0) + z_lat)
+
+    def _previous_plan_clear(
+        self, perception: Perception, occ: Occupancy, length: float, width: float
+    ) -> bool:
+        """Whether the previous plan, still ahead of the car, is clear of this step's prediction.
+
+        When no new candidate is feasible, the rest of the previous plan is a candidate too
+        (temporal consistency of the planner): it was collision-free against the previous
+        prediction, and it is kept only if it is collision-free against this one (the
+        planner's own collision test, every obstacle, over the part that remains) and at
+        least ``plan_keep_min`` s of it remain. Sampled candidates from the new start, with
+        their fixed terminal times, can all miss the maneuver that the previous plan is
+        already half way through (a lane change past a slower car, whose lateral motion no
+        longer fits into a new 3-4 s quintic before the gap closes).
+        """
+        prev = self._plan
+        if not self.config.plan_consistency or prev is None or not prev.feasible:
+            return False
+        dt_p = self.planner_config.dt
+        m = round((perception.time - self._plan_time) / dt_p)
+        n = prev.t.shape[0]
+        if m < 1 or (n - 1 - m) * dt_p < self.config.plan_keep_min - 1e-9:
+            return False
+        rest = replace(
+            prev,
+            **{
+                k: getattr(prev, k)[m:]
+                for k in ("x", "y", "v", "theta", "kappa", "a", "s", "s_dot", "s_ddot", "d")
+            },
+            d_dot=prev.d_dot[m:],
+            d_ddot=prev.d_ddot[m:],
+            t=prev.t[m:] - prev.t[m],
+            candidates=None,
+        )
+        if occ.n_obstacles == 0:
+            return True
+        first = first_conflict_steps(
+            rest, occ, ego_length=length, ego_width=width, config=self.planner_config
+        )
+        return bool(np.all(first >= rest.t.shape[0]))
 
     def _margin(self, sol: MPCSolution | None) -> float:
         """Radius added to the ego footprint in the backup check: tube position extent + N."""
@@ -1232,6 +1369,8 @@ class SafetyFilter:
         t_start = time.perf_counter()
         mpc, planner, gp = self._lazy()
         timings: dict[str, float] = {}
+        self._now = float(perception.time)
+        self._solved.clear()
         x = np.asarray(perception.ego, dtype=float).copy()
         invalid = False
         target: FloatArray | None = None
@@ -1270,23 +1409,53 @@ class SafetyFilter:
         # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
         x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W)
+        # with a continuation, the plan and the reference start where the last accepted
+        # reference is now (time-consistent replanning, as in Werling et al. 2010): the tube
+        # bounds the perceived state around it, and a reference re-anchored at the perceived
+        # state would follow every drift instead of correcting it (docs/tube_mpc.md)
+        cont_ref = self._continuation_reference() if self._terminal_on(target) else None
+        if cont_ref is not None:
+            x_nom = cont_ref[0][0].copy()
         margin_plan = self._margin(None)
+        plan_length, plan_width = self._plan_footprint(perception, mpc, x, W, margin_plan)
         if self._plan is None or self._step % self.config.replan_every == 0:
             # the plan starts from the commanded acceleration; a standing car pressing the
             # brake does not decelerate (a negative start at v = 0 would make every candidate
             # reverse)
             a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
+            if cont_ref is not None:
+                a_now = float(cont_ref[1][0, 0])
             if x[2] < 1.0:
                 a_now = max(a_now, 0.0)
-            self._plan = planner.plan(
-                self._frenet(perception, x_nom, a_now),
+            start = self._frenet(perception, x_nom, a_now)
+            import os
+
+            if (
+                os.environ.get("NO_WS") is None
+                and cont_ref is not None
+                and self._plan is not None
+                and self._plan.feasible
+            ):
+                # re-plan from the previous plan's Frenet state now, with its lateral and
+                # longitudinal rates and accelerations (Werling et al. 2010): restarting from
+                # the state with zero lateral acceleration begins every lateral quintic anew,
+                # and a lane change re-planned every 0.1 s never gets under way
+                m = round((perception.time - self._plan_time) / self.planner_config.dt)
+                if 1 <= m < self._plan.t.shape[0]:
+                    start = self._plan.frenet_state(m)
+            new_plan = planner.plan(
+                start,
                 occ,
                 perception.road,
-                ego_length=perception.ego_length + 2.0 * margin_plan,
-                ego_width=perception.ego_width + 2.0 * margin_plan,
+                ego_length=plan_length,
+                ego_width=plan_width,
                 reference_speed=perception.reference_speed,
             )
-            self._plan_time = perception.time
+            if new_plan.feasible or not self._previous_plan_clear(
+                perception, occ, plan_length, plan_width
+            ):
+                self._plan = new_plan
+                self._plan_time = perception.time
         plan = self._plan
         timings["planning"] = time.perf_counter() - t0
         plan_t = plan.t + (self._plan_time - perception.time)
@@ -1302,6 +1471,15 @@ class SafetyFilter:
         required = np.concatenate(
             (x_ref[1 : 1 + k_req, :2], self._footprint_points(perception, mpc, x_ref, W))
         )
+        # the continuation's new last pose, with its tube, must be in this step's region
+        if cont_ref is not None:
+            assert self._cont is not None and self._cont.solution.tube is not None
+            N = self.mpc_config.horizon
+            end = cont_ref[0][N]
+            corners = self._tube_corners(
+                perception, self._cont.solution.tube, end[:2], float(end[3])
+            )
+            required = np.concatenate((required, corners.reshape(-1, 2)))
         try:
             X_c, iris_status = self._iris_region(perception, occ, required)
         except ValueError as err:  # seed in an obstacle: no certificate can be built
@@ -1311,8 +1489,35 @@ class SafetyFilter:
             )
         timings["iris"] = time.perf_counter() - t0
 
-        # 5. the (tube) MPC candidate
-        sol = self._solve(mpc, x, x_ref, X_c, W, target)
+        # 5. the (tube) MPC candidate; if its QP is infeasible, the continuation of the last
+        # accepted solve (recursive feasibility, docs/tube_mpc.md)
+        region_used = X_c
+        continued = False
+        if cont_ref is None:
+            sol = self._solve(mpc, x, x_ref, X_c, W, target, terminal=True)
+        else:
+            assert self._cont is not None
+            u_ref = np.clip(
+                inputs_from_states(x_ref, self.dt, self.model.wheelbase), self.u_low, self.u_high
+            )
+            self._last_x_ref = x_ref
+            sol = self._solve_in(mpc, x, x_ref, u_ref, X_c, W, target, None, shift=False)
+            if sol.status != "ok":
+                self._add_mpc_timings(timings, sol)
+                region_c = self._continuation_region(X_c)
+                tube_c = self._cont.solution.tube
+                alt = self._solve_in(
+                    mpc, x, cont_ref[0], cont_ref[1], region_c, None, None, tube_c, shift=False
+                )
+                if alt.status == "ok":
+                    sol, region_used, continued = alt, region_c, True
+                    x_ref = cont_ref[0]
+                    self._last_x_ref = x_ref
+                    self._continued += 1
+                else:
+                    self._add_mpc_timings(timings, alt)
+                    # no certified option: this step's QP without the terminal set
+                    sol = self._solve(mpc, x, x_ref, X_c, W, target)
         self._add_mpc_timings(timings, sol)
         status: str = sol.status
         reason = "" if sol.status == "ok" else f"mpc: {sol.status}"
@@ -1368,22 +1573,29 @@ class SafetyFilter:
                 reason="non-finite MPC input",
             )
         self._commit(x, u, float(x_ref[0, 3]))
+        self._cont = self._solved.get(id(chosen)) if chosen.status == "ok" else None
+        self._solved.clear()
+        if chosen is not sol:
+            region_used = X_c
+        if status == "ok":
+            if continued and chosen is sol:
+                reason = "mpc: continuation of the previous plan (fresh QP infeasible)"
+            else:
+                reason = "iris: " + iris_status if iris_status != "ok" else ""
         timings["total"] = time.perf_counter() - t_start
         return FilterResult(
             u=u,
             u_policy=target,
             status=status,
-            reason=reason
-            if status != "ok"
-            else ("iris: " + iris_status if iris_status != "ok" else ""),
+            reason=reason,
             invalid_action=invalid,
             timings=timings,
             mpc=chosen,
             plan=plan,
             backup=self._backup,
-            iris_A=X_c.polytope.A,
-            iris_b=X_c.polytope.b,
-            iris_face_steps=X_c.face_steps,
+            iris_A=region_used.polytope.A,
+            iris_b=region_used.polytope.b,
+            iris_face_steps=region_used.face_steps,
             occupancy=occ,
             W=W if self.config.robust else None,
             x_ref=self._last_x_ref,
@@ -1398,16 +1610,116 @@ class SafetyFilter:
         X_c: FreeRegion | HPolytope,
         W: DisturbanceBound,
         target: FloatArray | None,
+        terminal: bool = False,
     ) -> MPCSolution:
-        """The MPC solve for reference ``x_ref`` in ``X_c`` (a plain polytope: every step)."""
+        """The MPC solve for reference ``x_ref`` in ``X_c`` (a plain polytope: every step).
+
+        With ``terminal`` (the filter's main candidate), :attr:`ShieldConfig.recursive_feasibility`
+        and no policy command, the nominal first must end on the reference
+        (``xbar_N = x_ref_N``; a solved step is then a :class:`Continuation` candidate), and
+        without that terminal set if it cannot. The plan rescue and the backup tracking solve
+        without it (their candidates are accepted by the backup check, not continued).
+        """
         self._last_x_ref = x_ref
         u_ref = inputs_from_states(x_ref, self.dt, self.model.wheelbase)
         u_ref = np.clip(u_ref, self.u_low, self.u_high)
-        if isinstance(X_c, FreeRegion):
-            return mpc.solve(
-                x, x_ref, u_ref, X_c.polytope, W=W, u_target=target, face_steps=X_c.face_steps
+        region = (
+            X_c
+            if isinstance(X_c, FreeRegion)
+            else FreeRegion(
+                X_c, np.ones((self.mpc_config.horizon + 1, X_c.n_constraints), dtype=bool)
             )
-        return mpc.solve(x, x_ref, u_ref, X_c, W=W, u_target=target)
+        )
+        if terminal and self._terminal_on(target):
+            sol = self._solve_in(mpc, x, x_ref, u_ref, region, W, target, None, shift=False)
+            if sol.status == "ok":
+                return sol
+        return self._solve_in(mpc, x, x_ref, u_ref, region, W, target, None, terminal=False)
+
+    def _terminal_on(self, target: FloatArray | None) -> bool:
+        """Whether this solve ends its nominal on the reference (the terminal set)."""
+        return self.config.recursive_feasibility and target is None
+
+    def _solve_in(
+        self,
+        mpc: TubeMPC | NominalMPC,
+        x: FloatArray,
+        x_ref: FloatArray,
+        u_ref: FloatArray,
+        region: FreeRegion,
+        W: DisturbanceBound | None,
+        target: FloatArray | None,
+        tube: TubeSet | None,
+        shift: bool = True,
+        terminal: bool = True,
+    ) -> MPCSolution:
+        """One MPC solve; the terminal equality when ``terminal`` and :meth:`_terminal_on`.
+
+        ``shift=False``: an infeasible QP leaves the MPC's shifted-plan fallback untouched
+        (another QP follows).
+        """
+        terminal = terminal and self._terminal_on(target)
+        sol = mpc.solve(
+            x,
+            x_ref,
+            u_ref,
+            region.polytope,
+            W=W,
+            u_target=target,
+            face_steps=region.face_steps,
+            tube=tube,
+            shift_on_failure=shift,
+            terminal_equality=terminal,
+        )
+        if terminal and sol.status == "ok":
+            self._solved[id(sol)] = Continuation(
+                self._now, np.array(x_ref, dtype=float), np.array(u_ref, dtype=float), sol, region
+            )
+        return sol
+
+    def _continuation_reference(self) -> tuple[FloatArray, FloatArray] | None:
+        """The previous accepted reference shifted by one step, extended by the model.
+
+        ``r'_k = r_{k+1}`` and ``u'_k = u_{k+1}`` for ``k < N - 1``; the last input is the
+        previous last one (clipped to the tube's input set ``U ⊖ K Z``) and
+        ``r'_N = f(r_N, u'_{N-1})``, so that the shifted nominal, which ends on ``r_N``, ends
+        on ``r'_N`` exactly. ``None`` when there is nothing to continue.
+        """
+        cont = self._cont
+        if cont is None or abs(self._now - cont.time - self.dt) > 1e-6:
+            return None
+        ts = cont.solution.tube
+        if ts is None:
+            return None
+        cfg = self.mpc_config
+        u_last = np.clip(cont.u_ref[-1], cfg.u_lo - ts.KZ_lo, cfg.u_hi - ts.KZ_hi)
+        end = self.model.step(cont.x_ref[-1], u_last, self.dt)
+        end[3] = float(cont.x_ref[-1, 3]) + float(
+            np.angle(np.exp(1j * (float(end[3]) - float(cont.x_ref[-1, 3]))))
+        )
+        x_ref = np.vstack((cont.x_ref[1:], end[None, :]))
+        u_ref = np.vstack((cont.u_ref[1:], u_last[None, :]))
+        return x_ref, u_ref
+
+    def _continuation_region(self, region: FreeRegion) -> FreeRegion:
+        """The previous region's faces for the steps it covered, ``region``'s for the last step.
+
+        Step ``k < N`` of the continuation is step ``k + 1`` of the previous solve (the same
+        absolute time), whose faces were built from a sound prediction of that time; the
+        new last step ``N`` is covered by this step's region (its step-``N`` faces).
+        """
+        assert self._cont is not None
+        old = self._cont.region
+        N = self.mpc_config.horizon
+        f_old, f_new = old.polytope.n_constraints, region.polytope.n_constraints
+        steps = np.zeros((N + 1, f_old + f_new), dtype=bool)
+        steps[:N, :f_old] = old.face_steps[1:]
+        steps[N, f_old:] = region.face_steps[N]
+        poly = HPolytope(
+            np.vstack((old.polytope.A, region.polytope.A)),
+            np.concatenate((old.polytope.b, region.polytope.b)),
+        )
+        return FreeRegion(poly, steps)
 
     @staticmethod
     def _add_mpc_timings(timings: dict[str, float], sol: MPCSolution) -> None:
@@ -1710,6 +2022,8 @@ class SafetyFilter:
         """Maximum braking with a lane-holding steering law (the last resort)."""
         u = self._braking_input(perception, x)
         self._commit(x, u)
+        self._cont = None
+        self._solved.clear()
         timings["total"] = time.perf_counter() - t_start
         return FilterResult(
             u=u,

@@ -1,0 +1,127 @@
+"""Recursive feasibility of the tube MPC's continuation (``docs/tube_mpc.md``).
+
+From recorded shield steps of real closed-loop episodes (``SafeTube-v0``, paper noise, the
+paper's pipeline without the backup layer), each accepted plan-tracking solve is followed by
+sampled admissible next states, and the continuation QP the filter would solve at the next step
+is built with the filter's own code:
+
+* the explicit candidate of the argument (the previous solution shifted by one step, the last
+  input ``u_e``, the ``xi`` that represents the new state in the tube) is checked row by row
+  against that QP's constraints, with no solver: this is the independent truth;
+* the QP solver must then report the QP feasible.
+
+A next state is admissible when it lies in the tube around the nominal next state,
+``x+ in xbar_1 ⊕ Z`` (the premise of the tube, which a disturbance in ``W`` gives); it is drawn
+at vertices and uniformly in the tube's zonotope. The new last step must also be admissible
+(the extended reference end inside the region with its margins); the test counts how often it
+was, and asserts the implication for every case.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.agents import TubeMPCAgent
+from safe_tube_env.control.lqr import heading_frame
+from safe_tube_env.wrappers import ShieldConfig
+
+N_SAMPLES = 4  # next states per recorded step
+
+
+def _row_violation(mpc, x_next, cont, region, r_ref, u_ref, rng_xi):
+    """Max violation of the continuation QP's rows by the argument's explicit candidate.
+
+    The rows are those of the problem (footprint in the region, speed, heading, inputs, and
+    the terminal equality, held as equality rows); the drift look-ahead rows that follow them
+    are a viability margin that the MPC drops when they make the QP infeasible, and are not
+    checked.
+    """
+    ws = mpc._ws
+    N = mpc.config.horizon
+    n_c = int(region.face_steps.any(axis=0).sum())
+    n_rows = (N + 1) * (n_c + 4)
+    ts = cont.solution.tube
+    m = ts.G_init.shape[1]
+    # xi of the new state in the held tube (frame of the continuation's reference start)
+    T0 = heading_frame(float(r_ref[0, 3]))
+    e = T0 @ (x_next - cont.solution.xbar[1]) - ts.Z_local.center
+    if m:
+        xi = rng_xi
+    else:
+        xi = np.zeros(0)
+    assert np.allclose(ts.G_init @ xi, e, atol=1e-9)
+    u_cand = np.vstack((cont.solution.ubar[1:], u_ref[-1:]))
+    z = np.concatenate(((u_cand - u_ref).reshape(-1), xi))
+    g = ws.G[:n_rows] @ z - ws.h[:n_rows]
+    bounds = np.maximum(ws.lb - z, z - ws.ub)
+    terminal = np.abs(ws.A @ z - ws.b)  # the terminal equality xbar_N = x_ref_N
+    assert ws.A.shape[0] == 4
+    return max(
+        float(g.max(initial=-np.inf)),
+        float(bounds.max(initial=-np.inf)),
+        float(terminal.max(initial=-np.inf)),
+    )
+
+
+def _end_admissible(mpc, cont_region, r_end, ts):
+    """Whether the extended reference end meets the last step's rows (tightened), exactly."""
+    from safe_tube_env.control.mpc import tighten_constraints
+
+    N = mpc.config.horizon
+    poly = cont_region.polytope
+    active = cont_region.face_steps[N]
+    thetas = np.full(N + 1, float(r_end[3]))
+    tc = tighten_constraints(
+        poly.A, poly.b, ts.Z_local, thetas, mpc.config, ts.KZ_lo, ts.KZ_hi, np.arange(N + 1)
+    )
+    lhs = poly.A[active] @ r_end[:2]
+    return bool(np.all(lhs <= tc.b_tight[N, active] + 1e-9))
+
+
+@pytest.mark.parametrize(("scenario", "seed"), [("curve", 3), ("overtake", 5), ("intersection", 4)])
+def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed):
+    env = gym.make("SafeTube-v0", scenario=scenario, noise="paper")
+    obs, _ = env.reset(seed=seed)
+    agent = TubeMPCAgent(env, ShieldConfig(backup_check=False))
+    filt = agent.filter
+    rng = np.random.default_rng(seed)
+    cases = admissible = checked_steps = 0
+    for _ in range(140):
+        action, _ = agent.predict(obs)
+        cont = filt._cont
+        if cont is not None:
+            checked_steps += 1
+            mpc = filt._mpc
+            saved_plan, saved_now = copy.deepcopy(mpc._plan), filt._now
+            filt._now = cont.time + filt.dt
+            r_ref, u_ref = filt._continuation_reference()
+            region = filt._continuation_region(cont.region)
+            ts = cont.solution.tube
+            T0 = heading_frame(float(r_ref[0, 3]))
+            m = ts.G_init.shape[1]
+            end_ok = _end_admissible(mpc, region, r_ref[-1], ts)
+            for j in range(N_SAMPLES):
+                xi = rng.choice([-1.0, 1.0], size=m) if j % 2 == 0 else rng.uniform(-1, 1, m)
+                x_next = cont.solution.xbar[1] + T0.T @ (ts.Z_local.center + ts.G_init @ xi)
+                sol = filt._solve_in(mpc, x_next, r_ref, u_ref, region, None, None, ts, shift=False)
+                viol = _row_violation(mpc, x_next, cont, region, r_ref, u_ref, xi)
+                cases += 1
+                if end_ok:
+                    admissible += 1
+                    # to the tolerance the solver's previous answer was accepted with
+                    assert viol <= 1e-6, f"candidate violates a row by {viol:.2e}"
+                    assert sol.status == "ok", "continuation QP infeasible after a feasible step"
+            mpc._plan, filt._now = saved_plan, saved_now
+            filt._solved.clear()
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    assert cases >= 400, f"only {cases} cases recorded"
+    # the extended end is inside the region's margins on most steps (the assumption of the
+    # argument; where it fails the filter falls back and reports it)
+    assert admissible >= 0.9 * cases, f"end admissible in {admissible} of {cases} cases"
