@@ -1428,14 +1428,7 @@ class SafetyFilter:
             if x[2] < 1.0:
                 a_now = max(a_now, 0.0)
             start = self._frenet(perception, x_nom, a_now)
-            import os
-
-            if (
-                os.environ.get("NO_WS") is None
-                and cont_ref is not None
-                and self._plan is not None
-                and self._plan.feasible
-            ):
+            if cont_ref is not None and self._plan is not None and self._plan.feasible:
                 # re-plan from the previous plan's Frenet state now, with its lateral and
                 # longitudinal rates and accelerations (Werling et al. 2010): restarting from
                 # the state with zero lateral acceleration begins every lateral quintic anew,
