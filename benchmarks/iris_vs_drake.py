@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""Our 2-D IRIS against Drake's ``Iris`` on the anchor scenes, measured in one run.
+"""Our 2-D IRIS against Drake's ``Iris`` on the benchmark scenes, measured in one run.
 
-Drake is run through the shared anchor script (``/work/shared/anchors/iris/drake_iris_bench.py``,
-default options, V-polytope obstacles) in a subprocess; ours in this process after a warm-up call
+The scenes are ``tests/data/iris_scenes/*.json`` (see the README there). Drake is run through a
+peer-comparison script (``drake_iris_bench.py``: default options, V-polytope obstacles; its path
+is ``--drake-script`` or the environment variable ``SAFE_TUBE_DRAKE_IRIS_SCRIPT``, needs
+``pip install drake``) in a subprocess; ours in this process after a warm-up call
 (JIT). For each scene: median times, their ratio, areas, their ratio, and the guarantees of both
 regions: seed / required points contained, and how deep the deepest obstacle reaches into the region
 (exact: each obstacle's convex hull is clipped by every half-plane of the region shrunk by 1e-7 m;
@@ -10,7 +12,8 @@ regions: seed / required points contained, and how deep the deepest obstacle rea
 
 Usage::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/iris_vs_drake.py [--reps 50] [--scenes DIR]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/iris_vs_drake.py --drake-script PATH [--reps 50]
+        [--scenes DIR]
 
 Writes ``benchmarks/results/iris_vs_drake.{json,md}``.
 """
@@ -31,8 +34,21 @@ import numpy as np
 
 from safe_tube_env.geometry import HPolytope, IrisOptions, iris
 
-ANCHOR = Path(os.environ.get("SAFE_TUBE_ANCHORS", "/work/shared/anchors")) / "iris"
+SCENES = Path(__file__).resolve().parents[1] / "tests" / "data" / "iris_scenes"
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def drake_script(path: Path | None) -> Path:
+    """The Drake peer script: ``path``, else ``$SAFE_TUBE_DRAKE_IRIS_SCRIPT`` (exits if absent)."""
+    if path is None and os.environ.get("SAFE_TUBE_DRAKE_IRIS_SCRIPT"):
+        path = Path(os.environ["SAFE_TUBE_DRAKE_IRIS_SCRIPT"])
+    if path is None or not path.is_file():
+        raise SystemExit(
+            "iris_vs_drake: the Drake peer script drake_iris_bench.py was not found "
+            f"({'no path given' if path is None else path}); pass --drake-script PATH or set "
+            "SAFE_TUBE_DRAKE_IRIS_SCRIPT"
+        )
+    return path
 
 
 def intrusion(obstacles: list[np.ndarray], A: np.ndarray, b: np.ndarray) -> int:
@@ -110,9 +126,13 @@ def run_ours(scene: dict, reps: int, extra_times: list[float] | None = None) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--reps", type=int, default=50)
-    ap.add_argument("--scenes", type=Path, default=ANCHOR / "scenes")
+    ap.add_argument("--scenes", type=Path, default=SCENES)
+    ap.add_argument("--drake-script", type=Path, default=None, help="drake_iris_bench.py")
     args = ap.parse_args()
+    script = drake_script(args.drake_script)
     files = sorted(args.scenes.glob("*.json"))
+    if not files:
+        raise SystemExit(f"iris_vs_drake: no scene files (*.json) in {args.scenes}")
     scenes = []
     for f in files:
         d = json.loads(f.read_text())
@@ -128,7 +148,7 @@ def main() -> None:
     tmp = tempfile.TemporaryDirectory()  # Drake's raw records and regions (embedded in our JSON)
     out_drake = Path(tmp.name) / "drake.json"
     dump = Path(tmp.name) / "regions"
-    cmd = [sys.executable, str(ANCHOR / "drake_iris_bench.py"), *map(str, files)]
+    cmd = [sys.executable, str(script), *map(str, files)]
     cmd += ["--reps", str(args.reps), "--out", str(out_drake), "--dump-regions", str(dump)]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)

@@ -8,11 +8,13 @@ rectangles per obstacle + 35 particle footprints). The candidate count is varied
 sampling density (terminal times x lateral targets x target speeds). Median over repetitions after
 a warm-up.
 
-If frenetix is installed, the anchor ``/work/shared/anchors/frenet/bench_frenetix.py`` is run in
+If frenetix is installed, its peer-comparison script ``bench_frenetix.py`` (path:
+``--frenetix-script`` or the environment variable ``SAFE_TUBE_FRENETIX_SCRIPT``) is run in
 the same run (its candidate counts: 90 ... 5508 at level 0-3, without collision checks) and the
 ratio to ours at a comparable count is printed.
 
-Usage: ``OPENBLAS_NUM_THREADS=1 python benchmarks/planner.py [--reps 60] [--no-anchor]``.
+Usage: ``OPENBLAS_NUM_THREADS=1 python benchmarks/planner.py [--reps 60] [--frenetix-script PATH
+| --no-anchor]``.
 Writes ``benchmarks/results/planner.md`` and ``benchmarks/results/planner.json``.
 """
 
@@ -41,7 +43,6 @@ from safe_tube_env.planning import (
 from safe_tube_env.prediction import predict
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ANCHOR = Path("/work/shared/anchors/frenet/bench_frenetix.py")
 
 # (terminal times, n_lateral, n_speeds): candidates = |T| * |D| * |V| (D, V include extra samples)
 GRID = [
@@ -69,15 +70,29 @@ def scene() -> tuple[Road, FrenetState, list[PerceivedObstacle]]:
     return road, ego, obstacles
 
 
-def run_anchor() -> list[tuple[int, float]]:
-    """(candidates, serial median ms) per frenetix level, or [] if unavailable."""
+def frenetix_script(path: Path | None) -> Path:
+    """The frenetix peer script: ``path``, else ``$SAFE_TUBE_FRENETIX_SCRIPT`` (exits if absent)."""
+    if path is None and os.environ.get("SAFE_TUBE_FRENETIX_SCRIPT"):
+        path = Path(os.environ["SAFE_TUBE_FRENETIX_SCRIPT"])
+    if path is None or not path.is_file():
+        raise SystemExit(
+            "planner: frenetix is installed but its peer script bench_frenetix.py was not found "
+            f"({'no path given' if path is None else path}); pass --frenetix-script PATH, set "
+            "SAFE_TUBE_FRENETIX_SCRIPT, or run with --no-anchor"
+        )
+    return path
+
+
+def run_anchor(script: Path | None) -> list[tuple[int, float]]:
+    """(candidates, serial median ms) per frenetix level, or [] if frenetix is not installed."""
     try:
         import frenetix  # noqa: F401
     except ImportError:
         return []
+    script = frenetix_script(script)
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     out = subprocess.run(
-        [sys.executable, str(ANCHOR)], capture_output=True, text=True, env=env, check=False
+        [sys.executable, str(script)], capture_output=True, text=True, env=env, check=False
     )
     rows = []
     for line in out.stdout.splitlines():
@@ -91,6 +106,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--reps", type=int, default=60)
     parser.add_argument("--no-anchor", action="store_true")
+    parser.add_argument("--frenetix-script", type=Path, default=None, help="bench_frenetix.py")
     args = parser.parse_args()
     load = os.getloadavg()
     road, ego, obstacles = scene()
@@ -127,7 +143,7 @@ def main() -> None:
             f"collision {r['collision']}",
             flush=True,
         )
-    anchor = [] if args.no_anchor else run_anchor()
+    anchor = [] if args.no_anchor else run_anchor(args.frenetix_script)
     lines = [
         "# Frenet planner: planning time vs number of candidates",
         "",
@@ -152,8 +168,8 @@ def main() -> None:
     if not anchor:
         lines += [
             "",
-            "frenetix is not installed in this run, so the anchor was not run (the issue quotes "
-            "frenetix (C++) at 7 ms for 720 candidates without collision checks on this machine).",
+            "frenetix is not installed in this run, so the peer script was not run (frenetix (C++) "
+            "measured about 7 ms for 720 candidates without collision checks on this machine).",
         ]
     if anchor:
         lines += [

@@ -17,7 +17,7 @@ Usage::
 
     python benchmarks/shield_rl.py                        # full budget (see --help)
     python benchmarks/shield_rl.py --ppo-steps 4096 --sac-steps 2048 --eval-episodes 5 \\
-        --out /tmp/srl --runs /tmp/srl_runs --md /tmp/srl.md    # smoke run
+        --out runs/srl --runs runs/srl_runs --md runs/srl.md    # smoke run
     tensorboard --logdir runs/shield_rl/tb
 """
 

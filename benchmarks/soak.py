@@ -14,7 +14,7 @@ continues with the next episode; the run passes with 0 exceptions and an RSS slo
 Usage::
 
     python benchmarks/soak.py                       # 10^5 steps (~10 min on 2 cores)
-    python benchmarks/soak.py --steps 5000 --out /tmp/soak.md
+    python benchmarks/soak.py --steps 5000 --out runs/soak.md
 """
 
 from __future__ import annotations

@@ -14,7 +14,16 @@ from scipy.spatial import ConvexHull
 
 from safe_tube_env.geometry import Ellipsoid, HPolytope, IrisOptions, IrisRegion, iris
 
-SCENES = Path("/work/shared/anchors/iris/scenes")
+SCENES = Path(__file__).resolve().parent / "data" / "iris_scenes"
+SCENE_NAMES = (
+    "highway",
+    "intersection",
+    "random00",
+    "random01",
+    "random02",
+    "random03",
+    "random04",
+)
 
 
 # ----------------------------------------------------------------------------- independent truth
@@ -177,8 +186,11 @@ def test_random_scenes_exact_guarantees() -> None:
 
 
 def test_anchor_scenes() -> None:
-    for f in sorted(SCENES.glob("*.json")):
-        sc = json.loads(f.read_text())
+    # every scene is named: a missing file fails here (read_text raises), it is not skipped
+    found = sorted(f.stem for f in SCENES.glob("*.json"))
+    assert found == sorted(SCENE_NAMES), f"IRIS scenes in {SCENES}: {found}"
+    for name in SCENE_NAMES:
+        sc = json.loads((SCENES / f"{name}.json").read_text())
         dom = HPolytope(sc["domain"]["A"], sc["domain"]["b"])
         req = sc.get("required_points", [])
         region = iris(sc["obstacles"], sc["seed"], dom, req)

@@ -2,31 +2,37 @@
 
 ``tests/data/shield_known_failures.json`` holds the deterministic actions of SB3 agents on
 validation seeds of ``SafeTube-Random-v0`` (paper noise) whose shielded episodes ended in a
-collision on the sources before the fixes (README, *Where the shield failed*); all five are
-avoided now:
+collision on the versions before the fixes (``docs/engineering_log.md``, *Where the shield
+failed*). Each replay fails on a collision *or* on the car leaving the road, and each has a
+control run: with the fixes undone (the episode's ``control`` entry) the recorded collision
+returns at the recorded time, so the replay still exercises the hazard.
 
-* seed 2000019, three PPO agents: a crossing the agents approach at 12-14 m/s while a car crosses
-  at a constant 6.5 m/s. The committed backup was lost, either re-verified with a weaker
-  deceleration as the GP's W grew under hard braking (fixed: it is re-verified at the
-  deceleration it was committed with), or no longer trackable because a faster next-lane
-  follower's sets at the end of the MPC horizon cut the IRIS region behind the ego's current
-  footprint (fixed: time-windowed faces, ``ShieldConfig.iris_windows``); the last resort then
-  braked into the crossing car's path;
+* seed 2000019, two PPO agents: a crossing the agents approach at 12-14 m/s while a car crosses
+  at a constant 6.5 m/s. The committed backup was no longer trackable because a faster
+  next-lane follower's sets at the end of the MPC horizon cut the IRIS region behind the ego's
+  current footprint (fixed: time-windowed faces, ``ShieldConfig.iris_windows``); the last
+  resort then braked into the crossing car's path. The later continuation rules
+  (``untrackable_continuation``, ``least_bad_continuation``) avoid it as well, so the control
+  turns all three off;
 * seed 2000033, a SAC agent with the shield added at evaluation: on a curved road the car
-  comes to a stop (the policy brakes hard, and a slower car alongside in the next lane cut the
-  region the same way) and a following IDM car runs into it. The env's IDM drivers, like
+  comes to a stop and a following IDM car runs into it. The env's IDM drivers, like
   highway-env's, took as leader only a car on their own lane segment, and the ego stood 6 m
   past the join of the curve and the next segment: the follower, 18 m behind at 11.5 m/s,
   braked only once it crossed the join (fixed in the traffic model: drivers look for a leader
-  on the next segments of their road, ``safe_tube_env/envs/traffic.py``);
-* seed 2000019 again (stop 21), a SAC agent with the shield added at evaluation: the committed
-  pass across the crossing fails its re-verification at 2.70 s because a faster car coming up
-  in the next lane (16.5 against 13.8 m/s, 5 m behind) has sound short-term sets that reach the
-  ego's lane at 0.4 s whatever the ego does. Braking at the limit and continuing the pass both
-  met the predicted occupancy, so the last resort braked, and the car stopped in the crossing
-  car's path (which only braking meets, at 1.6 s). Fixed: when both meet it, the pass is
-  continued if it meets no car earlier and one later (``ShieldConfig.least_bad_continuation``;
-  the control test below shows the replay still collides without it).
+  on the next :data:`~safe_tube_env.envs.traffic.ROUTE_SEGMENTS` segments of their road). The
+  control sets that look-ahead to 0 (with the shield's later switches off, which also avoid it);
+* seed 2000019 again (version 0.1.0 on ``f738ec7195d0``), a SAC agent with the shield added at
+  evaluation: the committed pass across the crossing fails its re-verification at 2.70 s because
+  a faster car coming up in the next lane (16.5 against 13.8 m/s, 5 m behind) has sound
+  short-term sets that reach the ego's lane at 0.4 s whatever the ego does. Braking at the limit
+  and continuing the pass both met the predicted occupancy, so the last resort braked, and the
+  car stopped in the crossing car's path. Fixed: when both meet it, the pass is continued if it
+  meets no car earlier and one later (``ShieldConfig.least_bad_continuation``).
+
+A fifth recorded episode (seed 2000019, PPO trained with the shield, training seed 1) is kept
+under ``retired_episodes`` and not replayed: the rule that avoids it (a committed backup is
+re-verified at the deceleration it was committed with) has no switch, and with every switchable
+later fix off it no longer collides, so no control could show the hazard.
 
 The episodes are deterministic, so replaying the recorded actions open loop reproduces them
 exactly; after the recording (which ends at the collision) the last action is held for 3 s
@@ -44,6 +50,7 @@ import pytest
 from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.envs import traffic
 from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
 
 DATA = Path(__file__).parent / "data" / "shield_known_failures.json"
@@ -61,8 +68,11 @@ collision: the shield must keep the car safe under any policy, also past that ti
 
 def _replay(
     seed: int, actions: list[list[float]], config: ShieldConfig | None = None
-) -> tuple[bool, float]:
-    """(collision, its time or the last step's in s) of the actions replayed through the shield."""
+) -> tuple[str | None, float]:
+    """(failure, its time or the last step's in s) of the actions replayed through the shield.
+
+    ``failure`` is ``"collision"``, ``"offroad"`` or None (see :func:`step_actions`).
+    """
     env = TubeMPCShield(gym.make(RECORD["env_id"], noise=RECORD["noise"]), config=config)
     try:
         env.reset(seed=seed)
@@ -71,22 +81,34 @@ def _replay(
         env.close()
 
 
+def test_every_replay_has_a_control() -> None:
+    assert len(EPISODES) == 4
+    for e in EPISODES:
+        assert set(e["control"]) <= {"shield", "route_segments"} and e["control"]["shield"]
+
+
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
 def test_shield_avoids_the_recorded_collision(episode: dict[str, Any]) -> None:
-    collided, t = _replay(int(episode["seed"]), episode["actions"])
-    assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
-
-
-@pytest.mark.parametrize(
-    "episode",
-    [e for e in EPISODES if e.get("fixed_by") == "least_bad_continuation"],
-    ids=lambda e: f"{e['seed']}",
-)
-def test_without_the_least_bad_continuation_the_recorded_collision_returns(
-    episode: dict[str, Any],
-) -> None:
-    """Control: the replay still meets the crossing car when the last resort always brakes."""
-    collided, t = _replay(
-        int(episode["seed"]), episode["actions"], ShieldConfig(least_bad_continuation=False)
+    failure, t = _replay(int(episode["seed"]), episode["actions"])
+    assert failure is None, (
+        f"{failure} at {t:.2f} s (recorded collision at {episode['collision_time_s']} s)"
     )
-    assert collided and t == pytest.approx(episode["collision_time_s"])
+
+
+@pytest.mark.parametrize("episode", EPISODES, ids=IDS)
+def test_without_its_fixes_the_recorded_collision_returns(
+    episode: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Control: with the episode's fixes undone the car meets the same car at the same time."""
+    control = episode["control"]
+    shield = {k: (tuple(v) if isinstance(v, list) else v) for k, v in control["shield"].items()}
+    if "route_segments" in control:
+        # the drivers' look-ahead is read at run time by highway-env's driver class (the
+        # compiled backend bakes the constant in), so this control runs that backend, which
+        # moves the cars like the compiled one to 1e-9 m (tests/test_env.py)
+        monkeypatch.setattr(traffic, "ROUTE_SEGMENTS", int(control["route_segments"]))
+        from safe_tube_env.envs.safe_tube_env import SafeTubeEnv
+
+        monkeypatch.setattr(SafeTubeEnv, "_traffic_backend", "highway-env")
+    failure, t = _replay(int(episode["seed"]), episode["actions"], ShieldConfig(**shield))
+    assert failure == "collision" and t == pytest.approx(episode["collision_time_s"])

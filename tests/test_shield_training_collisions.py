@@ -1,12 +1,12 @@
 """Collisions of shielded training runs, replayed from their recorded episodes (no torch).
 
 ``tests/data/shield_training_collisions.json`` holds the shielded training episodes of
-``benchmarks/shield_rl.py`` that ended in a collision on ``1e33fe22ae74`` (stop 21), as
+``benchmarks/shield_rl.py`` that ended in a collision on ``1e33fe22ae74`` (version 0.1.0), as
 :class:`~safe_tube_env.wrappers.EpisodeRecorder` kept them: the env's random state at the
 (unseeded) reset and the stochastic policy's actions. Replayed through the shield they reproduce
 the episode exactly up to the shield's own decisions; the actions are replayed open loop, and
 after the recording the last action is held 3 s more, so that a collision only postponed also
-fails.
+fails. A replay fails on a collision or on the car leaving the road.
 
 PPO trained with the shield, training seed 2, episode 336: the car drives at 13 m/s toward a
 crossing that a car coming from the right reaches about 1.5 s later. The committed backup is
@@ -19,7 +19,7 @@ tracked it first tries the continuation (:meth:`SafetyFilter._continue_pass
 <safe_tube_env.wrappers.safety_filter.SafetyFilter._continue_pass>`), and a continuation the MPC
 cannot track is driven with the maneuver's acceleration and the last resort's lane-holding
 steering, unverified like the braking it replaces (``ShieldConfig.untrackable_continuation``,
-on by default since stop 22). The replays still collide without it, also with
+on by default). The replays still collide without it (the control runs below), also with
 ``least_bad_continuation`` (which postpones the PPO collision by 0.05 s only).
 """
 
@@ -48,8 +48,10 @@ EXTRA_STEPS = 60
 collision)."""
 
 
-def _replay(episode: dict[str, Any], **changes: bool) -> tuple[bool, float]:
-    """(collision, time of the last step in s) of the episode replayed through the shield.
+def _replay(episode: dict[str, Any], **changes: bool) -> tuple[str | None, float]:
+    """(failure, its time or the last step's in s) of the episode replayed through the shield.
+
+    ``failure`` is ``"collision"``, ``"offroad"`` or None (see :func:`step_actions`).
 
     ``changes`` are :class:`ShieldConfig` fields set against the defaults.
     """
@@ -74,8 +76,10 @@ def test_untrackable_continuation_avoids_the_recorded_training_collision(
     episode: dict[str, Any], least_bad: bool
 ) -> None:
     """The default shield, and the untrackable continuation alone, avoid the collision."""
-    collided, t = _replay(episode, least_bad_continuation=least_bad)
-    assert not collided, f"collision at {t:.2f} s (recorded at {episode['collision_time_s']} s)"
+    failure, t = _replay(episode, least_bad_continuation=least_bad)
+    assert failure is None, (
+        f"{failure} at {t:.2f} s (recorded collision at {episode['collision_time_s']} s)"
+    )
 
 
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
@@ -84,8 +88,8 @@ def test_the_recording_shield_reproduces_the_recorded_training_collision(
 ) -> None:
     """The recording is replayed exactly with the shield it was recorded with (both
     continuations off)."""
-    collided, t = _replay(episode, untrackable_continuation=False, least_bad_continuation=False)
-    assert collided and t == pytest.approx(episode["collision_time_s"])
+    failure, t = _replay(episode, untrackable_continuation=False, least_bad_continuation=False)
+    assert failure == "collision" and t == pytest.approx(episode["collision_time_s"])
 
 
 @pytest.mark.parametrize("episode", EPISODES, ids=IDS)
@@ -93,5 +97,5 @@ def test_the_least_bad_continuation_alone_does_not_avoid_the_training_collision(
     episode: dict[str, Any],
 ) -> None:
     """Control: without the untrackable continuation the car still meets the crossing car."""
-    collided, _ = _replay(episode, untrackable_continuation=False)
-    assert collided
+    failure, _ = _replay(episode, untrackable_continuation=False)
+    assert failure == "collision"

@@ -6,7 +6,7 @@ Needs the ``rl`` extra (``torch``, ``stable-baselines3``, ``tensorboard``)::
         make_train_env, make_ppo, SafetyCallback, TqdmCallback, evaluate_agent,
     )
     venv = make_train_env(n_envs=2, shielded=True, max_episode_steps=200)
-    model = make_ppo(venv, tensorboard_log="/tmp/tb")
+    model = make_ppo(venv, tensorboard_log="runs/tb")
     safety = SafetyCallback()
     model.learn(20_000, callback=[safety, TqdmCallback(safety)])
     safety.summary()                                # training collisions, interventions, ...
