@@ -101,7 +101,9 @@ def test_without_its_fixes_the_recorded_collision_returns(
 ) -> None:
     """Control: with the episode's fixes undone the car meets the same car at the same time."""
     control = episode["control"]
-    shield = {k: (tuple(v) if isinstance(v, list) else v) for k, v in control["shield"].items()}
+    shield: dict[str, Any] = {
+        k: (tuple(v) if isinstance(v, list) else v) for k, v in control["shield"].items()
+    }
     if "route_segments" in control:
         # the drivers' look-ahead is read at run time by highway-env's driver class (the
         # compiled backend bakes the constant in), so this control runs that backend, which
