@@ -23,6 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import gymnasium as gym
 
 import safe_tube_env  # noqa: F401
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SCENARIOS = ("overtake", "intersection", "curve", "random")
@@ -113,7 +114,7 @@ def main() -> None:
         "the array path). MOBIL lane changes or branching roads fall back to the highway-env "
         "objects automatically.\n"
     )
-    (RESULTS / "env_throughput.md").write_text(header + table + footer)
+    (RESULTS / "env_throughput.md").write_text(with_provenance(header + table + footer))
 
 
 if __name__ == "__main__":

@@ -52,6 +52,7 @@ from safe_tube_env.learning import (
     GPHyperparameters,
     state_residual,
 )
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 NOISE_HALF = np.array([0.2, 0.2, 0.2, 0.1])
@@ -458,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
             rec["env"].append(cov)
             print("env", scenario, label, json.dumps(cov["learners"]["default, c=3"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(rec))
+    args.out.write_text(with_provenance(render(rec)))
     args.out.with_suffix(".json").write_text(json.dumps(rec, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from safe_tube_env.geometry import HPolytope, IrisOptions, iris
+from safe_tube_env.provenance import with_provenance
 
 SCENES = Path(__file__).resolve().parents[1] / "tests" / "data" / "iris_scenes"
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -225,7 +226,7 @@ def main() -> None:
         "(goal >= 0.99).",
     ]
     md = "\n".join(lines) + "\n"
-    (RESULTS / "iris_vs_drake.md").write_text(md)
+    (RESULTS / "iris_vs_drake.md").write_text(with_provenance(md))
     print(md)
 
 

@@ -23,6 +23,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
+from safe_tube_env.provenance import with_provenance
+
 FACTORS = (1.0, 4.0, 8.0, 12.0)
 
 
@@ -94,7 +96,7 @@ def main() -> None:
                 f"{min(gaps):.2f} | {np.mean(gaps):.2f} |"
             )
     text = "\n".join(lines) + "\n"
-    args.out.write_text(text)
+    args.out.write_text(with_provenance(text))
     print(text)
 
 

@@ -41,6 +41,7 @@ from safe_tube_env.planning import (
     Segment,
 )
 from safe_tube_env.prediction import predict
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -194,7 +195,7 @@ def main() -> None:
                 f"ratio {ours / ms:.2f}"
             )
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "planner.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "planner.md").write_text(with_provenance("\n".join(lines) + "\n"))
     (RESULTS / "planner.json").write_text(
         json.dumps(
             {"ours": rows, "frenetix": anchor, "load_avg": [load[0], os.getloadavg()[0]]}, indent=1

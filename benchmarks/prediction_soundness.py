@@ -57,6 +57,7 @@ from safe_tube_env.prediction import (
     reachable_polygons,
     sample_obstacle_model,
 )
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DT, STEPS, LENGTH, WIDTH = 0.1, 5, 5.0, 2.0
@@ -325,7 +326,7 @@ def main() -> None:
         "",
     ]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "prediction_soundness.md").write_text("\n".join(lines))
+    (RESULTS / "prediction_soundness.md").write_text(with_provenance("\n".join(lines)))
     (RESULTS / "prediction_soundness.json").write_text(
         json.dumps({"cases": results, "timing": timing, "load_avg": list(load)}, indent=1)
     )

@@ -22,6 +22,7 @@ import numpy as np
 from safe_tube_env.control import SOLVERS, MPCConfig, NominalMPC, TubeMPC, solve_qp
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope
+from safe_tube_env.provenance import with_provenance
 
 W = (np.array([-0.02, -0.02, -0.02, -0.005]), np.array([0.02, 0.02, 0.02, 0.005]))
 
@@ -122,7 +123,7 @@ def main() -> None:
     for name, s, n, f, med, p99, d in rows:
         lines.append(f"| {name} | {s} | {n} | {f} | {med:.3f} | {p99:.3f} | {d:.1e} |")
     lines.append("")
-    args.out.write_text("\n".join(lines))
+    args.out.write_text(with_provenance("\n".join(lines)))
     print("\n".join(lines))
 
 

@@ -64,6 +64,7 @@ from safe_tube_env.control.invariant import (
 )
 from safe_tube_env.control.mpc import MPCConfig, TubeMPC
 from safe_tube_env.geometry import HPolytope, Zonotope, maximum_volume_inscribed_ellipsoid
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 FloatArray = NDArray[np.float64]
@@ -561,7 +562,7 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "sets.json").write_text(json.dumps(_nan_to_none(rec), indent=1, allow_nan=False))
     md = markdown(rec)
-    (RESULTS / "sets.md").write_text(md)
+    (RESULTS / "sets.md").write_text(with_provenance(md))
     print(md)
 
 

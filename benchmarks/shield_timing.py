@@ -31,6 +31,7 @@ import numpy as np
 
 import safe_tube_env  # noqa: F401
 from safe_tube_env.control.mpc import MPCConfig, TubeMPC
+from safe_tube_env.provenance import with_provenance
 from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
 from safe_tube_env.wrappers import safety_filter as sf
 
@@ -158,7 +159,7 @@ def main() -> None:
 
     print("\n".join(lines), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
+    args.out.write_text(with_provenance("\n".join(lines) + "\n"))
 
     # --- every backend on the same recorded problems
     rng = np.random.default_rng(0)
@@ -242,7 +243,7 @@ def main() -> None:
     ]
     text = "\n".join(lines) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    args.out.write_text(with_provenance(text))
     print(text)
 
 

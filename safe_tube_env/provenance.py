@@ -1,0 +1,43 @@
+"""Provenance of benchmark results: the date, the command and the package-source fingerprint.
+
+Every results file under ``benchmarks/results/`` says when it was written, by which command and
+on which package sources (:func:`safe_tube_env.evaluation.code_fingerprint`), so that a reader
+(and ``benchmarks/results_status.py``) can tell a result of the current sources from an older one.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+
+__all__ = ["provenance_line", "with_provenance"]
+
+
+def provenance_line(argv: list[str] | None = None) -> str:
+    """One Markdown line: the UTC date and time, the command and the package sources.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command (default ``sys.argv``); an absolute script path is shortened to its
+        ``benchmarks/...`` part so that no machine path is written.
+    """
+    from safe_tube_env.evaluation import code_fingerprint
+
+    args = list(sys.argv if argv is None else argv)
+    if args and "benchmarks/" in args[0]:
+        args[0] = "benchmarks/" + args[0].rsplit("benchmarks/", 1)[1]
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    cmd = shlex.join(["python", *args]) if args else "python"
+    return f"Written on {when} by `{cmd}` on package sources `{code_fingerprint()}`."
+
+
+def with_provenance(text: str, argv: list[str] | None = None) -> str:
+    """``text`` (Markdown) with :func:`provenance_line` after its first line (the title)."""
+    head, sep, rest = text.partition("\n")
+    return (
+        f"{head}\n\n{provenance_line(argv)}\n{sep}{rest}"
+        if sep
+        else f"{head}\n\n{provenance_line(argv)}\n"
+    )
