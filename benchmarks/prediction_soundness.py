@@ -66,7 +66,7 @@ RES = 0.01  # raster cell, m
 MODES = {"old": PredictionConfig(splits=1, frame="axis"), "new": PredictionConfig()}
 FRAMES: tuple[Literal["axis", "heading"], ...] = ("axis", "heading")
 SWEEP = [(m, f) for f in FRAMES for m in (1, 2, 3, 4, 5, 6, 8)]
-GOAL = 1.15  # union / hull at step 5 (0.5 s), the tightness goal
+GOAL = 1.15  # union / hull at step 5 (0.5 s), the tightness goal
 
 
 def inside_convex(pts: np.ndarray, poly: np.ndarray, tol: float = 1e-9) -> np.ndarray:

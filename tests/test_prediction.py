@@ -160,7 +160,7 @@ def test_split_polygons_meet_tightness_goal(heading: float) -> None:
     # lie in the reachable set, so their hull only grows with the sample size: with 2000
     # trajectories the ratio is an upper estimate of the benchmark's 10^4-sample value (1.11 /
     # 1.13 at 0° / 45°, benchmarks/results/prediction_soundness.md). The threshold is the
-    # issue's goal, 1.15; the 2 cm raster's area error is below 0.2 %.
+    # tightness goal, 1.15; the 2 cm raster's area error is below 0.2 %.
     state = np.array([0.0, 0.0, 10.0, heading])
     cfg = PredictionConfig()
     polys, _ = reachable_polygons(state[None], 5.0, 2.0, 5, DT, cfg)

@@ -308,7 +308,7 @@ def test_ppo_training_improves_the_return() -> None:
 @pytest.mark.slow
 def test_shield_removes_the_crashes_of_a_sac_agent_on_the_same_seeds() -> None:
     """A briefly trained SAC agent, evaluated on the same 20 held-out seeds with and without the
-    shield: unshielded it crashes (collisions + off-road), shielded it does not (the issue's goal
+    shield: unshielded it crashes (collisions + off-road), shielded it does not (the goal
     of zero evaluation collisions; benchmarks/results/shield_rl.md: 0 in 100 episodes for each
     of the four shielded agents)."""
     venv = make_train_env(2, shielded=True, max_episode_steps=200, seed=0, subprocess=False)
