@@ -56,18 +56,28 @@ def _out_dir(argv: list[str]) -> tuple[list[str], Path]:
     return [*argv, "--out", str(DEFAULT_OUT)], DEFAULT_OUT
 
 
+def _ignored(path: Path) -> bool:
+    """Whether git ignores ``path`` (False outside a git checkout)."""
+    import subprocess
+
+    try:
+        probe = path / "episodes.jsonl"
+        res = subprocess.run(["git", "check-ignore", "-q", str(probe)], capture_output=True)
+    except OSError:
+        return False
+    return res.returncode == 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Warm up, run the benchmark, and say where its files are."""
     args = list(sys.argv[1:] if argv is None else argv)
     if "-h" in args or "--help" in args:
         return benchmark_main(args, prog="nominal_vs_tube.py")
     args, out = _out_dir(args)
-    print(f"Output folder: {out}/ (ignored by git)", flush=True)
+    print(f"Output folder: {out}/{' (ignored by git)' if _ignored(out) else ''}", flush=True)
     warm_up()
     rc = benchmark_main(args, prog="nominal_vs_tube.py")
-    print(
-        f"\nTable: {out / 'results.md'}; episodes: {out / 'episodes.jsonl'}; figures: {out}/*.png"
-    )
+    print(f"\nWritten to {out}/: results.md (the table), episodes.jsonl, *.png (the figures)")
     return rc
 
 
