@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -18,6 +19,7 @@ def _load(name: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -199,3 +201,45 @@ def test_seed_table_shows_the_intervals_of_runs_with_episode_records(tmp_path: P
         assert 0.02 < hi - lo < 0.4  # 100 episodes with sd ~27: a few per cent, not zero
     mean_row = next(ln for ln in md.read_text().splitlines() if "mean over 2 seeds" in ln)
     assert len(re.findall(r"\[\d\.\d\d, \d\.\d\d\]", mean_row)) == 2
+
+
+def test_results_status_reads_the_fingerprint_and_date_of_each_kind_of_file(
+    tmp_path: Path,
+) -> None:
+    mod = _load("results_status")
+    jsonl = tmp_path / "episodes.jsonl"
+    jsonl.write_text(
+        "".join(json.dumps({"code": c}) + "\n" for c in ["a" * 12, "b" * 12, "b" * 12])
+    )
+    md = tmp_path / "x.md"
+    md.write_text(
+        "# T\n\nWritten on 2026-12-20 10:00 UTC by `python x` on package sources `"
+        + "c" * 12
+        + "`.\n"
+    )
+    fp_j, _, _ = mod.fingerprint_and_date(jsonl)
+    fp_m, date_m, from_git = mod.fingerprint_and_date(md)
+    assert fp_j == "b" * 12  # the sources most records were written on
+    assert (fp_m, date_m, from_git) == ("c" * 12, "2026-12-20", False)
+    results = (mod.Result("j", str(jsonl), "bench-all"), mod.Result("m", str(md), "bench-all"))
+    table = mod.status_table(results, current="c" * 12)
+    rows = [r for r in table.splitlines() if r.startswith("| j |") or r.startswith("| m |")]
+    assert "older sources" in rows[0] and "current" in rows[1]
+    missing = mod.status_table(
+        (mod.Result("gone", str(tmp_path / "no.md"), "bench-all"),), "c" * 12
+    )
+    assert "**missing**" in missing
+
+
+def test_provenance_line_names_the_date_command_and_sources() -> None:
+    from safe_tube_env.evaluation import code_fingerprint
+    from safe_tube_env.provenance import with_provenance
+
+    text = with_provenance("# Title\n\nbody\n", ["/somewhere/benchmarks/x.py", "--n", "3"])
+    head, blank, line, *rest = text.splitlines()
+    assert head == "# Title" and blank == "" and rest[-1] == "body"
+    assert re.fullmatch(
+        r"Written on \d{4}-\d\d-\d\d \d\d:\d\d UTC by `python benchmarks/x.py --n 3` on package "
+        rf"sources `{code_fingerprint()}`\.",
+        line,
+    )
