@@ -34,13 +34,13 @@ def warm_up() -> float:
     """
     print(
         "Preparing the compiled kernels (numba). The first run on a machine compiles them "
-        "(1-3 min); later runs load them from the cache in a few seconds...",
+        "(a few minutes); later runs load them from the cache in a few seconds...",
         flush=True,
     )
     t0 = time.perf_counter()
     for controller in ("nominal", "tube"):
         job = {"scenario": "intersection", "noise": "paper", "controller": controller}
-        run_episode({**job, "seed": 0, "max_steps": 8})
+        run_episode({**job, "seed": 0, "max_steps": 30})
     dt = time.perf_counter() - t0
     print(f"Kernels ready ({dt:.0f} s).", flush=True)
     return dt
