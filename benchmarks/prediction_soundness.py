@@ -57,6 +57,7 @@ from safe_tube_env.prediction import (
     reachable_polygons,
     sample_obstacle_model,
 )
+from safe_tube_env.provenance import with_provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DT, STEPS, LENGTH, WIDTH = 0.1, 5, 5.0, 2.0
@@ -65,7 +66,7 @@ RES = 0.01  # raster cell, m
 MODES = {"old": PredictionConfig(splits=1, frame="axis"), "new": PredictionConfig()}
 FRAMES: tuple[Literal["axis", "heading"], ...] = ("axis", "heading")
 SWEEP = [(m, f) for f in FRAMES for m in (1, 2, 3, 4, 5, 6, 8)]
-GOAL = 1.15  # union / hull at step 5 (0.5 s), the tightness goal
+GOAL = 1.15  # union / hull at step 5 (0.5 s), the tightness goal
 
 
 def inside_convex(pts: np.ndarray, poly: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -325,7 +326,7 @@ def main() -> None:
         "",
     ]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "prediction_soundness.md").write_text("\n".join(lines))
+    (RESULTS / "prediction_soundness.md").write_text(with_provenance("\n".join(lines)))
     (RESULTS / "prediction_soundness.json").write_text(
         json.dumps({"cases": results, "timing": timing, "load_avg": list(load)}, indent=1)
     )
