@@ -86,7 +86,7 @@ def _end_admissible(mpc, cont_region, r_end, ts):
 @pytest.mark.parametrize(("scenario", "seed"), [("curve", 3), ("overtake", 5), ("intersection", 4)])
 def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed):
     env = gym.make("SafeTube-v0", scenario=scenario, noise="paper")
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     agent = TubeMPCAgent(env, ShieldConfig(backup_check=False))
     filt = agent.filter
     rng = np.random.default_rng(seed)
@@ -99,7 +99,7 @@ def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed
             mpc = filt._mpc
             saved_plan, saved_now = copy.deepcopy(mpc._plan), filt._now
             filt._now = cont.time + filt.dt
-            r_ref, u_ref = filt._continuation_reference()
+            r_ref, u_ref = filt._continuation_reference(info["perception"])
             region = filt._continuation_region(cont.region)
             ts = cont.solution.tube
             T0 = heading_frame(float(r_ref[0, 3]))
@@ -118,7 +118,7 @@ def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed
                     assert sol.status == "ok", "continuation QP infeasible after a feasible step"
             mpc._plan, filt._now = saved_plan, saved_now
             filt._solved.clear()
-        obs, _, term, trunc, _ = env.step(action)
+        obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             break
     assert cases >= 400, f"only {cases} cases recorded"

@@ -183,6 +183,29 @@ class QPResult:
     max_violation: float
 
 
+def _daqp_with_equalities(ws: QPWorkspace, options: dict[str, Any]) -> FloatArray | None:
+    """DAQP's own API for a QP with equality rows (box, then ``G z <= h``, then ``A z = b``).
+
+    qpsolvers 4.13's DAQP interface passes equality rows with the lower bound ``-1e30`` and
+    DAQP's "immutable active" flag, so DAQP reports a feasible QP with equalities as not
+    solved; here the equality rows get ``b`` as both bounds (DAQP's convention).
+    """
+    import daqp
+
+    n = ws.n_var
+    m_in = ws.n_ineq
+    n_eq = ws.A.shape[0]
+    upper = np.concatenate((ws.ub, ws.h[:m_in], ws.b))
+    lower = np.concatenate((ws.lb, np.full(m_in, -1e30), ws.b))
+    rows = np.vstack((ws.G[:m_in], ws.A)) if m_in else ws.A
+    sense = np.zeros(n + m_in + n_eq, dtype=np.intc)
+    sense[n + m_in :] = 5  # active and immutable: an equality
+    x, _, exitflag, _ = daqp.solve(
+        ws.P, ws.q, np.ascontiguousarray(rows), upper, lower, sense, **options
+    )
+    return np.asarray(x, dtype=float) if exitflag > 0 else None
+
+
 def solve_qp(
     ws: QPWorkspace,
     solver: str = "daqp",
@@ -224,7 +247,12 @@ def solve_qp(
         G = scipy.sparse.csc_matrix(G) if G is not None else None
         A = scipy.sparse.csc_matrix(A) if A is not None else None
     try:
-        x = qpsolvers.solve_qp(P, ws.q, G, h, A=A, b=b, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+        if solver == "daqp" and n_eq > 0:
+            x = _daqp_with_equalities(ws, kwargs)
+        else:
+            x = qpsolvers.solve_qp(
+                P, ws.q, G, h, A=A, b=b, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs
+            )
     except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
         x = None
     solve_s = time.perf_counter() - t0

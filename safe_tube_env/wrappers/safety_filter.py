@@ -1,7 +1,7 @@
 """The safety filter: prediction → Frenet plan → IRIS → GP bound W → tube MPC → safe action.
 
 This is the pure core (no gymnasium) behind :class:`~safe_tube_env.wrappers.TubeMPCShield` and
-the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (DESIGN §2):
+the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (docs/design.md §2):
 
 1. the GP update with the residual of the last transition (perceived states, applied input), and
    the disturbance box ``W = mu ± c sigma`` at the current state (or a fixed oracle box);
@@ -13,7 +13,7 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
 5. the tube MPC (or the nominal MPC), whose objective is the distance of the *applied* input
    ``ubar_0 + K (x - xbar_0)`` to the policy's command (plus a small tracking term), or pure plan
    tracking when there is no policy (the full-stack agents);
-6. **safety beyond the horizon** (model-predictive shielding, DESIGN §5): the candidate is
+6. **safety beyond the horizon** (model-predictive shielding, docs/design.md §5): the candidate is
    accepted only if a backup in lane started from the nominal next state ``xbar_1`` stays
    clear of the other cars over the planning horizon, with the tube and perception margins (the
    sound reachable sets for the short term, then the long-term envelope of
@@ -41,10 +41,9 @@ Obstacles entirely behind the ego, moving its way and directly behind it (their 
 overlap sideways in the ego's heading frame) are left out of the backup check: a car braking in
 its lane is not at fault when its follower runs into it (the responsibility convention of RSS);
 they stay in the prediction used by the planner and by IRIS. A car behind in another lane is
-checked: moving into its lane in front of it is a cut-in, the ego's fault (stop 17: a shielded
-SAC agent steered into the next lane in front of an 18 m/s car, and the shield, which had left
-that car out, then braked at the limit in front of it). Cars alongside or ahead, and oncoming or
-crossing cars, are always checked.
+checked: moving into its lane in front of it is a cut-in, the ego's fault (a policy that steers
+into the next lane in front of a faster car must be refused there, not braked for afterwards).
+Cars alongside or ahead, and oncoming or crossing cars, are always checked.
 """
 
 from __future__ import annotations
@@ -228,34 +227,27 @@ class ShieldConfig:
         the crossing although it could clear it. ``"policy"`` (default) tries them on the
         steps that have a policy command (the shield wrapper); ``"always"`` also for the
         full-stack agents, whose candidates track the Frenet plan; ``"never"`` keeps the
-        keep-speed backups only. They commit the car to more passes, and a committed pass whose
-        re-verification fails (a new, noisy perception of the crossing car) ends in the last
-        resort: before the last resort continued a lost pass (stop 14), ``"policy"`` had 1
-        collision in 400 shielded evaluation episodes of the RL benchmark and 3 instead of 1
-        in the soak (``benchmarks/results/shield_rl_accelerating.md``,
-        ``soak_accelerating.md``, sources ``807cba3aa00a``). With the continuation (sources
-        ``c712afc2b7c3``, the four seed-0 agents with the shield at evaluation): 0 collisions
-        in 400 episodes, 0.1-3.5 more mean return than ``"never"``, no episode worse by more
-        than 2; the soak and the RL benchmark on the current default are in the README.
+        keep-speed backups only. They commit the car to more passes; a committed pass whose
+        re-verification fails (a new, noisy perception of the crossing car) is continued by
+        the last resort (:meth:`SafetyFilter._continue_pass`). The measurements behind the
+        default are in ``docs/engineering_log.md``.
     untrackable_continuation : bool
         When the committed backup still verifies but the MPC cannot track it, try continuing
         its maneuver (:meth:`SafetyFilter._continue_pass`, as when no backup verifies) before
         braking at the limit; and drive a continuation the MPC cannot track with the
         maneuver's acceleration and the last resort's lane-holding steering (unverified, like
-        the braking it replaces). Braking at the limit committed the braking and gave up a
-        pass that was clearing a crossing; in the two shielded training collisions of stop 21
-        the car then stopped in the crossing car's path; with this on, both replays pass
-        (``tests/test_shield_training_collisions.py``). On by default since stop 22 (the
-        benchmarks of the README are measured with it).
+        the braking it replaces). Braking at the limit commits the braking and gives up a
+        pass that is clearing a crossing, and can stop the car in the crossing car's path
+        (``tests/test_shield_training_collisions.py`` replays two such episodes). Default on.
     recursive_feasibility : bool
-        On the plan-tracking steps (no policy command: the full-stack agents, the plan rescue
-        and backup tracking), the MPC ends its nominal on the reference (``xbar_N = x_ref_N``,
-        the terminal set) and an accepted solve is remembered with its reference, tube and
-        region. When the next step's QP is infeasible, the filter solves the *continuation*:
-        the previous reference shifted by one step and extended by the model's step from its
-        end, the previous tube, the previous region's faces for the steps they covered and
-        this step's region for the new last step. The previous solution, shifted, is feasible
-        for it whenever the perceived state stayed in ``xbar_1 ⊕ Z`` and the extended end is
+        On the steps without a policy command (the full-stack agents), the main candidate's
+        MPC ends its nominal on the reference (``xbar_N = x_ref_N``, the terminal set), and an
+        accepted solve is remembered with its reference, tube and region. When the next
+        step's QP is infeasible, the filter solves the *continuation*: the previous reference
+        shifted by one step and extended by one lane-holding, non-accelerating model step,
+        the previous tube, the previous region's faces for the steps they covered and this
+        step's region for the new last step. The previous solution, shifted, is feasible for
+        it whenever the perceived state stayed in ``xbar_1 ⊕ Z`` and the extended end is
         admissible (the argument and its assumptions: ``docs/tube_mpc.md``). Off, each step's
         QP is built from scratch and a lost feasibility falls back to the shifted plan and
         then to braking.
@@ -275,12 +267,9 @@ class ShieldConfig:
         predicted occupancy (:meth:`SafetyFilter._continue_pass`), continue if that is the
         less bad of the two: no car's occupancy is met earlier than braking meets it, and one's
         later or not at all (:func:`~safe_tube_env.planning.frenet_planner.first_conflict_steps`).
-        Off, the car brakes at the limit whenever continuing meets the occupancy. In the one
-        shielded validation collision of stop 21 (seed 2000019, an eval-time shield around a
-        SAC agent) a faster car coming up in the next lane made both plans meet its sound
-        short-term set at 0.4 s; braking also stopped the car in the crossing car's path (met
-        at 1.6 s), the pass did not meet it, and braking was chosen: the crossing car hit the
-        stopping ego (``tests/test_shield_known_failures.py``).
+        Off, the car brakes at the limit whenever continuing meets the occupancy, also where
+        braking stops it in a crossing car's path and the pass would not meet that car
+        (``tests/test_shield_known_failures.py`` replays such an episode). Default on.
     """
 
     robust: bool = True
@@ -441,7 +430,7 @@ class Continuation:
 
 @dataclass(frozen=True)
 class Certificate:
-    """What one filter step certified (DESIGN §4), as one object.
+    """What one filter step certified (docs/design.md §4), as one object.
 
     One object rather than separate arrays so that vectorized envs can batch ``info["shield"]``:
     the IRIS region's face count and the tube's generator count change from step to step, and
@@ -1023,7 +1012,7 @@ class SafetyFilter:
     def _rest_is_clear(
         self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
     ) -> bool:
-        """Whether the backup's rest pose stays clear until ``rest_horizon`` (DESIGN §5).
+        """Whether the backup's rest pose stays clear until ``rest_horizon`` (docs/design.md §5).
 
         A braking backup ends at standstill; a car whose path crosses the rest pose hits it
         after the planning horizon (the crossing car of the intersection). The rest pose
@@ -1413,7 +1402,7 @@ class SafetyFilter:
         # reference is now (time-consistent replanning, as in Werling et al. 2010): the tube
         # bounds the perceived state around it, and a reference re-anchored at the perceived
         # state would follow every drift instead of correcting it (docs/tube_mpc.md)
-        cont_ref = self._continuation_reference() if self._terminal_on(target) else None
+        cont_ref = self._continuation_reference(perception) if self._terminal_on(target) else None
         if cont_ref is not None:
             x_nom = cont_ref[0][0].copy()
         margin_plan = self._margin(None)
@@ -1670,13 +1659,20 @@ class SafetyFilter:
             )
         return sol
 
-    def _continuation_reference(self) -> tuple[FloatArray, FloatArray] | None:
+    def _continuation_reference(
+        self, perception: Perception
+    ) -> tuple[FloatArray, FloatArray] | None:
         """The previous accepted reference shifted by one step, extended by the model.
 
-        ``r'_k = r_{k+1}`` and ``u'_k = u_{k+1}`` for ``k < N - 1``; the last input is the
-        previous last one (clipped to the tube's input set ``U ⊖ K Z``) and
-        ``r'_N = f(r_N, u'_{N-1})``, so that the shifted nominal, which ends on ``r_N``, ends
-        on ``r'_N`` exactly. ``None`` when there is nothing to continue.
+        ``r'_k = r_{k+1}`` and ``u'_k = u_{k+1}`` for ``k < N - 1``; the last input ``u_e``
+        holds the lane (the braking law's steering: the road's curvature, the heading error
+        to the road and the offset to the lane of the plan's end, :meth:`_lane_steer`) and
+        does not accelerate (the previous last acceleration, at most 0), clipped to the
+        tube's input set ``U ⊖ K Z``; ``r'_N = f(r_N, u_e)``, so that the shifted nominal,
+        which ends on ``r_N``, ends on ``r'_N`` exactly. Extending with the previous last
+        input instead repeats its steering: a chain of continuations then drives a circle
+        (traced on a curve episode at 2-4 m/s, heading turned by 0.8 rad). ``None`` when there
+        is nothing to continue.
         """
         cont = self._cont
         if cont is None or abs(self._now - cont.time - self.dt) > 1e-6:
@@ -1685,7 +1681,10 @@ class SafetyFilter:
         if ts is None:
             return None
         cfg = self.mpc_config
-        u_last = np.clip(cont.u_ref[-1], cfg.u_lo - ts.KZ_lo, cfg.u_hi - ts.KZ_hi)
+        d_plan = None if self._plan is None else float(self._plan.d[-1])
+        steer = self._lane_steer(perception, cont.x_ref[-1], 0.0, d_plan)
+        u_e = np.array([min(float(cont.u_ref[-1, 0]), 0.0), steer])
+        u_last = np.clip(u_e, cfg.u_lo - ts.KZ_lo, cfg.u_hi - ts.KZ_hi)
         end = self.model.step(cont.x_ref[-1], u_last, self.dt)
         end[3] = float(cont.x_ref[-1, 3]) + float(
             np.angle(np.exp(1j * (float(end[3]) - float(cont.x_ref[-1, 3]))))
@@ -1734,7 +1733,7 @@ class SafetyFilter:
     ) -> tuple[MPCSolution, str, str]:
         """Refuse the candidate and track the committed backup (re-verified), or brake.
 
-        Without a verified backup the last resort of the issue applies: maximum braking with
+        Without a verified backup the last resort applies: maximum braking with
         the lane-holding steering law (:meth:`_braking_input`), not the tracking of a gentler
         braking plan. One exception (:meth:`_continue_pass`): when braking at the limit
         collides with the predicted occupancy ``occ`` and continuing the lost backup's maneuver
@@ -1983,16 +1982,26 @@ class SafetyFilter:
         that lane and onto the slower car in it (shielded evaluation, seed 1000096 of the
         training-seed-2 run: a rear-end collision at 8.6 m/s after 2 s of braking).
         """
+        delta = self._lane_steer(perception, x, self._heading_bias, self._safe_lane_d)
+        a = self.u_low[0] if accel is None else accel
+        return np.clip(np.array([a, delta]), self.u_low, self.u_high)
+
+    def _lane_steer(
+        self, perception: Perception, x: FloatArray, heading_bias: float, d_target: float | None
+    ) -> float:
+        """Lane-holding steering at state ``x``, rad (unclipped).
+
+        ``atan(L kappa) - 0.8 (theta - bias - theta_road) - 0.05 (d - d_lane)``: the road's
+        curvature, the heading error to the road (``bias`` subtracted from the heading) and
+        the offset to the lane nearest ``d_target`` (the car's own offset when ``None``).
+        """
         road = perception.road
         s, d = road.reference.to_frenet(x[:2])
         _, _, th_ref, kappa = road.reference.evaluate(s)
         offsets = np.asarray(road.lane_offsets)
-        d_target = d if self._safe_lane_d is None else self._safe_lane_d
-        d_lane = offsets[np.argmin(np.abs(offsets - d_target))]
-        err = float(np.angle(np.exp(1j * (x[3] - self._heading_bias - th_ref))))
-        delta = np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane)
-        a = self.u_low[0] if accel is None else accel
-        return np.clip(np.array([a, delta]), self.u_low, self.u_high)
+        d_lane = offsets[np.argmin(np.abs(offsets - (d if d_target is None else d_target)))]
+        err = float(np.angle(np.exp(1j * (x[3] - heading_bias - th_ref))))
+        return float(np.arctan(self.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane))
 
     def _commit(self, x: FloatArray, u: FloatArray, theta_ref: float | None = None) -> None:
         self._prev_theta_ref = float(x[3]) if theta_ref is None else float(theta_ref)
