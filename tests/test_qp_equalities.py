@@ -50,3 +50,24 @@ def test_ensure_clears_the_equalities() -> None:
     ws.set_equalities(np.ones((1, 3)), np.ones(1))
     ws.ensure(3, 1)
     assert ws.A.shape == (0, 3)
+
+
+def test_recorded_continuation_qp_with_terminal_equality() -> None:
+    """A continuation QP recorded from a curve episode (26 variables, 512 rows, the terminal
+    equality ``xbar_N = x_ref_N``): feasible (Clarabel solves it), but qpsolvers' DAQP
+    interface reported it unsolved. ``solve_qp`` must solve it with DAQP, to Clarabel's
+    minimizer."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / "qp_terminal_equality.npz")
+    ws = QPWorkspace()
+    n, m = d["P"].shape[0], d["G"].shape[0]
+    ws.ensure(n, m)
+    for name in ("P", "q", "G", "h", "lb", "ub"):
+        getattr(ws, name)[:] = d[name]
+    ws.set_equalities(d["A"], d["b"])
+    ref = solve_qp(ws, "clarabel")
+    res = solve_qp(ws, "daqp")
+    assert ref.found and res.found
+    assert np.max(np.abs(ws.A @ res.x - ws.b)) <= 1e-9
+    assert np.allclose(res.x, ref.x, atol=1e-5)
