@@ -517,7 +517,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers)
     wanted = {_key(j) for j in jobs}
     records = [r for r in records if _key(r) in wanted]
-    table = summarize(records)
+    layers = layer_table(records)
+    table = summarize(records) + "\n### What each layer buys (all scenarios)\n\n" + layers
     header = (
         f"# Nominal vs tube MPC\n\n{len(records)} episodes, up to {args.max_steps} steps "
         f"(0.05 s) each, seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
@@ -534,3 +535,47 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def layer_table(records: list[dict[str, Any]]) -> str:
+    """What each layer buys: one row per noise x controller over all scenarios (Markdown).
+
+    Columns: episodes; collisions and off-road episodes with 95 % Wilson intervals; the share
+    of steps that were ``infeasible`` (no certified QP: braking), ``fallback`` and solved by
+    the continuation; the mean speed; the W coverage and the steps whose residual left W; and
+    the loop time per step, median and p99 pooled over every step's per-episode median and
+    p99 (the records keep per-episode statistics).
+    """
+    lines = [
+        "| noise | controller | episodes | collisions [95% Wilson] | off-road [95% Wilson] | "
+        "infeasible steps % | fallback steps % | continuation steps % | mean speed m/s | "
+        "W coverage % | steps outside W | loop median ms | loop p99 ms (max over episodes) |",
+        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for noise in NOISES:
+        for ctrl in CONTROLLERS:
+            g = [r for r in records if r["noise"] == noise and r["controller"] == ctrl]
+            if not g:
+                continue
+            n = len(g)
+            col = sum(bool(r["collision"]) for r in g)
+            off = sum(bool(r["offroad"]) for r in g)
+            c_lo, c_hi = wilson_interval(col, n)
+            o_lo, o_hi = wilson_interval(off, n)
+            steps = max(sum(r["steps"] for r in g), 1)
+            inf = sum(r["infeasible_steps"] for r in g)
+            fb = sum(r["fallback_steps"] for r in g)
+            cont = sum(r.get("continuation_steps", 0) for r in g)
+            cov = [r["coverage"] for r in g if r["coverage"] is not None]
+            w_out = sum(r.get("w_outside_steps", 0) for r in g)
+            loop = [r["timing_ms"].get("total", float("nan")) for r in g]
+            p99 = [r["timing_p99_ms"] for r in g]
+            lines.append(
+                f"| {noise} | {ctrl} | {n} | {col} [{c_lo:.3f}, {c_hi:.3f}] | "
+                f"{off} [{o_lo:.3f}, {o_hi:.3f}] | {100 * inf / steps:.2f} | "
+                f"{100 * fb / steps:.2f} | {100 * cont / steps:.2f} | "
+                f"{np.mean([r['mean_speed'] for r in g]):.2f} | "
+                f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | {w_out} | "
+                f"{np.median(loop):.2f} | {np.max(p99):.2f} |"
+            )
+    return "\n".join(lines) + "\n"
