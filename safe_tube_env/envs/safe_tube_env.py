@@ -5,7 +5,8 @@ wheelbase and actuator gains differ from the controllers' nominal model, plus a 
 disturbance), the other cars move (highway-env IDM drivers or constant-speed cars), and the car's
 perception is formed: the true states of the ego and of every car in sensor range plus bounded
 noise. ``info["perception"]`` is all a controller or the safety shield may read; the true state
-appears only in evaluation fields (``true_state``, ``collision``, ``min_gap``, ``cost``).
+appears only in evaluation fields (``true_state``, ``collision``, ``min_gap``, ``cost``; and
+``episode_cost``, the running sum of ``cost`` since ``reset``, for safe-RL loggers).
 
 Observation (float32, clipped to ``[-10, 10]``), built from the perception only:
 
@@ -247,6 +248,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._seen_states = np.zeros((0, 4))
         self._ref_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         self._road_band = (0.0, 0.0)
+        self._episode_cost = 0.0
 
     # ------------------------------------------------------------------ public
     @property
@@ -327,6 +329,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._ref_arrays = reference_arrays(road.reference)
         self._road_band = (float(road.d_min), float(road.d_max))
         self.overlay.clear()
+        self._episode_cost = 0.0
         n_draw = 4 * (len(self._spec.cars) + 1)
         self._perception = self._perceive(self.np_random.uniform(-1.0, 1.0, n_draw))
         collision, min_gap, _ = self._contacts()
@@ -545,13 +548,16 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> dict[str, Any]:
         assert self._perception is not None and self._spec is not None
         target = self._target_distance()
+        cost = 1.0 if (collision or offroad) else 0.0
+        self._episode_cost += cost
         return {
             "perception": self._perception,
             "true_state": self._x.copy(),
             "collision": collision,
             "offroad": offroad,
             "min_gap": min_gap,
-            "cost": 1.0 if (collision or offroad) else 0.0,
+            "cost": cost,
+            "episode_cost": self._episode_cost,
             "rewards": rewards,
             "time": self._t,
             "scenario": self._spec.name,

@@ -30,8 +30,9 @@ a point of highway-env's centre line, ``lane.position(s, 0)``, from the referenc
 
 A route (a sequence of highway-env lanes, each starting where the previous ends) becomes one
 reference line: the segments of every lane in order, starting at the first lane's start pose.
-:func:`route_to_reference_line` checks each join and stops the chain at a gap or kink larger than
-``join_tol`` (beyond its end the reference continues as a straight tangent).
+:func:`route_to_reference_line` checks each join; where highway-env's lanes do not meet (the
+racetrack's do not: gaps up to 1.2 m, kinks up to 4 degrees), a short biarc bridges into the
+next lane (beyond the end of a route the reference continues as a straight tangent).
 
 Imports highway-env's lane classes only (no environment).
 """
@@ -103,27 +104,34 @@ def _arc_to(p0: FloatArray, th0: float, p1: FloatArray) -> tuple[float, float]:
     return length, 2.0 * half / length
 
 
-def _biarc(p0: FloatArray, th0: float, p1: FloatArray, th1: float) -> list[tuple[float, float]]:
-    """Two arcs ``(length, curvature)`` from pose ``(p0, th0)`` to ``(p1, th1)`` (G1 at both)."""
-    d = p1 - p0
-    alpha = math.atan2(float(d[1]), float(d[0]))
-    t0 = alpha + _wrap(th0 - alpha)
-    t1 = alpha + _wrap(th1 - alpha)
-    thj = 2.0 * alpha - 0.5 * (t0 + t1)
-    a0 = 0.5 * (t0 + thj)  # direction of the chord p0 -> joint
-    a1 = 0.5 * (thj + t1)  # direction of the chord joint -> p1
-    u0 = np.array([math.cos(a0), math.sin(a0)])
-    u1 = np.array([math.cos(a1), math.sin(a1)])
-    # p0 + l0 u0 = p1 - l1 u1
-    mat = np.column_stack((u0, u1))
-    det = float(np.linalg.det(mat))
-    if abs(det) < 1e-12:
-        joint = 0.5 * (p0 + p1)
-    else:
-        l0, _ = np.linalg.solve(mat, d)
-        joint = p0 + l0 * u0
+def _biarc(
+    p0: FloatArray, th0: float, p1: FloatArray, th1: float
+) -> list[tuple[float, float]]:
+    """Two arcs ``(length, curvature)`` from pose ``(p0, th0)`` to ``(p1, th1)`` (G1 at both).
+
+    The equal-tangent biarc: control points ``q0 = p0 + e t0`` and ``q1 = p1 - e t1`` with
+    ``|q1 - q0| = 2 e``, joint ``(q0 + q1) / 2`` with tangent along ``q1 - q0``; ``e > 0``
+    always exists (the positive root of ``2 (1 - t0.t1) e² + 2 (v.(t0 + t1)) e - v.v = 0``,
+    ``v = p1 - p0``). It reproduces a circular arc exactly (by symmetry).
+    """
+    t0 = np.array([math.cos(th0), math.sin(th0)])
+    t1 = np.array([math.cos(th1), math.sin(th1)])
+    v = p1 - p0
+    vv = float(v @ v)
+    if vv < _MIN_LEN * _MIN_LEN:
+        return []
+    vt = float(v @ (t0 + t1))
+    a = 2.0 * (1.0 - float(t0 @ t1))
+    root = math.sqrt(max(vt * vt + a * vv, 0.0))
+    # e = (-vt + root) / a, in the form that stays accurate as a -> 0
+    e = vv / (vt + root) if vt + root > 1e-12 else math.sqrt(vv) / 2.0
+    q0 = p0 + e * t0
+    q1 = p1 - e * t1
+    joint = 0.5 * (q0 + q1)
+    dj = q1 - q0
+    thj = math.atan2(float(dj[1]), float(dj[0])) if float(dj @ dj) > 0.0 else th0
     out = []
-    for pa, ta, pb in ((p0, t0, joint), (joint, thj, p1)):
+    for pa, ta, pb in ((p0, th0, joint), (joint, thj, p1)):
         length, kappa = _arc_to(pa, ta, pb)
         if length >= _MIN_LEN:
             out.append((length, kappa))
@@ -219,6 +227,21 @@ def _poly_segments(lane: PolyLaneFixedWidth, tol: float) -> list[Segment]:
     return segs
 
 
+def _split_turns(segs: Sequence[Segment]) -> list[Segment]:
+    """Split arcs that turn more than pi/2 into equal pieces of at most pi/2.
+
+    :meth:`ReferenceLine.to_frenet` projects onto an arc by the angle about its centre
+    (``atan2``, in ``(-pi, pi]``), so an arc turning more than pi projects its far points onto
+    its end (the racetrack's 181 degree turn ``d -> e`` did: 2.2 mm off its own centre line).
+    """
+    out: list[Segment] = []
+    for seg in segs:
+        turn = abs(seg.curvature) * seg.length
+        n = max(1, math.ceil(turn / (0.5 * math.pi) - 1e-12))
+        out.extend([Segment(seg.length / n, seg.curvature)] * n)
+    return out
+
+
 def lane_segments(lane: AbstractLane, tol: float = 1e-7) -> list[Segment]:
     """The reference-line segments of one highway-env lane (module docstring).
 
@@ -254,7 +277,9 @@ def lane_segments(lane: AbstractLane, tol: float = 1e-7) -> list[Segment]:
                 f"a circular lane needs a positive length (end_phase past start_phase in its "
                 f"direction), got {lane.length!r}"
             )
-        return [Segment(float(lane.length), float(lane.direction) / float(lane.radius))]
+        return _split_turns(
+            [Segment(float(lane.length), float(lane.direction) / float(lane.radius))]
+        )
     if isinstance(lane, PolyLaneFixedWidth):
         return _poly_segments(lane, tol)
     names = ", ".join(c.__name__ for c in LANE_CLASSES)
@@ -268,10 +293,31 @@ def lane_to_reference_line(lane: AbstractLane, tol: float = 1e-7) -> ReferenceLi
     return ReferenceLine(lane_segments(lane, tol), lane_start_pose(lane))
 
 
+def _tail_segments(lane: AbstractLane, s_from: float) -> list[Segment] | None:
+    """Segments of a straight or circular lane from longitudinal ``s_from`` on (else None)."""
+    rest = float(lane.length) - s_from
+    if rest < _MIN_LEN:
+        return []
+    if isinstance(lane, StraightLane) and not isinstance(lane, SineLane):
+        return [Segment(rest, 0.0)]
+    if isinstance(lane, CircularLane):
+        return _split_turns([Segment(rest, float(lane.direction) / float(lane.radius))])
+    return None
+
+
 def route_to_reference_line(
-    lanes: Sequence[AbstractLane], tol: float = 1e-7, join_tol: float = 1e-3
+    lanes: Sequence[AbstractLane],
+    tol: float = 1e-7,
+    join_tol: float = 1e-6,
+    bridge_length: float = 10.0,
 ) -> tuple[ReferenceLine, int]:
     """A route of consecutive highway-env lanes as one :class:`ReferenceLine`.
+
+    Where a lane does not start where the chain ends (a gap larger than ``join_tol`` m or a kink
+    larger than ``join_tol`` rad; highway-env's racetrack has gaps up to 1.2 m and kinks up to
+    0.07 rad between its lanes), a biarc bridges from the chain's end pose to the pose of the
+    next lane at ``min(bridge_length, length / 2)`` m along it, and the chain continues with the
+    rest of that lane, exactly. A bad join into a sine or poly lane ends the chain.
 
     Parameters
     ----------
@@ -280,8 +326,9 @@ def route_to_reference_line(
     tol : float, optional
         Per-lane tolerance of :func:`lane_segments`, m.
     join_tol : float, optional
-        Largest gap (m) and kink (rad) accepted between the end of the chain and the start of the
-        next lane; the chain stops before the first lane that does not join.
+        Largest gap (m) and kink (rad) joined without a bridge.
+    bridge_length : float, optional
+        How far into the next lane a bridge ends, m.
 
     Returns
     -------
@@ -296,11 +343,26 @@ def route_to_reference_line(
     x, y, th = start
     used = 0
     for lane in lanes:
+        lane_segs: list[Segment] | None
         if used:
             sx, sy, sth = lane_start_pose(lane)
             if math.hypot(sx - x, sy - y) > join_tol or abs(_wrap(sth - th)) > join_tol:
-                break
-        lane_segs = lane_segments(lane, tol)
+                s_b = min(bridge_length, 0.5 * float(lane.length))
+                lane_segs = _tail_segments(lane, s_b)
+                if lane_segs is None:
+                    break
+                pb = np.asarray(lane.position(s_b, 0.0), dtype=float)
+                bridge = [
+                    Segment(length, kappa)
+                    for length, kappa in _biarc(
+                        np.array([x, y]), th, pb, float(lane.heading_at(s_b))
+                    )
+                ]
+                lane_segs = bridge + lane_segs
+            else:
+                lane_segs = lane_segments(lane, tol)
+        else:
+            lane_segs = lane_segments(lane, tol)
         for seg in lane_segs:
             x, y, th = _arc_end(x, y, th, seg.length, seg.curvature)
         segs.extend(lane_segs)

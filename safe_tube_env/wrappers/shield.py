@@ -58,7 +58,7 @@ def draw_certificate(overlay: Overlay, result: FilterResult) -> None:
             pass
 
 
-class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
+class TubeMPCShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, Any, Any]):
     """Safety shield around a SafeTube env (DESIGN §2, §4).
 
     Parameters
@@ -79,13 +79,17 @@ class TubeMPCShield(gym.Wrapper[Any, Any, Any, Any]):
     the tube cross-section ``Z``, the nominal plan ``xbar`` and the ``W`` used). Every array in
     it has the same shape at every step, so Gymnasium's vector envs can batch it. With
     ``config.correction_penalty > 0`` the reward is reduced by that weight times
-    ``correction²``.
+    ``correction²``. ``info["cost"]`` and ``info["episode_cost"]`` (the env's, Safety-Gymnasium
+    convention) are passed through. The constructor's arguments are recorded
+    (``gymnasium.utils.RecordConstructorArgs``), so ``gym.make(env.spec)`` rebuilds the shielded
+    stack.
     """
 
     def __init__(
         self, env: gym.Env[Any, Any], robust: bool = True, config: ShieldConfig | None = None
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, robust=robust, config=config)
+        gym.Wrapper.__init__(self, env)
         cfg = config if config is not None else ShieldConfig()
         if cfg.robust != robust:
             from dataclasses import replace
