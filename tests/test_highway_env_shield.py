@@ -212,10 +212,10 @@ def test_episode_cost_counts_an_unavoidable_crash() -> None:
 @pytest.mark.parametrize(
     ("env_id", "config", "needle"),
     [
-        ("merge-v0", CONTINUOUS, "merge-v*"),
-        ("roundabout-v0", CONTINUOUS, "roundabout-v*"),
-        ("two-way-v0", CONTINUOUS, "two-way-v0"),
-        ("u-turn-v0", CONTINUOUS, "u-turn-v0"),
+        ("merge-v0", None, "merge-v*"),
+        ("roundabout-v0", None, "roundabout-v*"),
+        ("two-way-v0", None, "two-way-v0"),
+        ("u-turn-v0", None, "u-turn-v0"),
         ("highway-v0", None, "DiscreteMetaAction"),
         ("racetrack-v0", None, "lateral=True"),
         ("intersection-v1", None, "dynamical=True"),
@@ -225,6 +225,12 @@ def test_episode_cost_counts_an_unavoidable_crash() -> None:
 def test_unsupported_envs_raise_naming_the_supported_ones(
     env_id: str, config: dict[str, Any] | None, needle: str
 ) -> None:
+    if env_id in ("merge-v0", "roundabout-v0", "two-way-v0", "u-turn-v0"):
+        # highway-env 1.12's own failure with a continuous action, already in its constructor
+        # (merge/roundabout in the reward code, two-way/u-turn on target_speeds); the shield
+        # names these envs as unsupported whatever their action
+        with pytest.raises((ValueError, AttributeError)):
+            gym.make(env_id, config=CONTINUOUS)
     kwargs = {"config": config} if config is not None else {}
     env = gym.make(env_id, **kwargs)
     with pytest.raises(ValueError) as err:
