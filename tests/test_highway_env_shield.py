@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -105,7 +106,7 @@ def test_racetrack_route_chains_every_lane_within_tolerance() -> None:
     # every lane lies on the chain (its first 10 m may be a bridge where highway-env's lanes do
     # not meet); the joins of highway-env's racetrack are measured here too
     gaps = []
-    for prev, lane in zip(lanes[:-1], lanes[1:], strict=True):
+    for prev, lane in itertools.pairwise(lanes):
         gaps.append(np.hypot(*(prev.position(prev.length, 0.0) - lane.position(0.0, 0.0))))
     assert max(gaps) > 0.5  # highway-env's racetrack lanes do not meet exactly
     for lane in lanes:
@@ -124,12 +125,12 @@ def test_perception_is_highway_env_state() -> None:
     p = shield.perception_builder.perceive(base)
     ego = base.vehicle
     wrapped = (float(ego.heading) + math.pi) % (2 * math.pi) - math.pi
-    np.testing.assert_array_equal(
-        p.ego, [ego.position[0], ego.position[1], ego.speed, wrapped]
-    )
+    np.testing.assert_array_equal(p.ego, [ego.position[0], ego.position[1], ego.speed, wrapped])
     assert (p.ego_length, p.ego_width) == (ego.LENGTH, ego.WIDTH) == (5.0, 2.0)
     others = [
-        v for v in base.road.vehicles if v is not ego and np.hypot(*(v.position - ego.position)) <= 60.0
+        v
+        for v in base.road.vehicles
+        if v is not ego and np.hypot(*(v.position - ego.position)) <= 60.0
     ]
     assert len(p.obstacles) == len(others) > 0
     for ob, v in zip(p.obstacles, others, strict=True):
@@ -151,9 +152,7 @@ def test_perception_is_highway_env_state() -> None:
 
 def _close_call(shielded: bool) -> tuple[bool, float, list[float]]:
     """Ego at 25 m/s, full throttle, toward a car standing 90 m ahead in its lane."""
-    env = gym.make(
-        "highway-v0", config={**CONTINUOUS, "vehicles_count": 0, "duration": 12}
-    )
+    env = gym.make("highway-v0", config={**CONTINUOUS, "vehicles_count": 0, "duration": 12})
     run: gym.Env[Any, Any] = HighwayEnvShield(env) if shielded else env
     run.reset(seed=0)
     base: Any = env.unwrapped
@@ -231,8 +230,7 @@ def test_unsupported_envs_raise_naming_the_supported_ones(
         # names these envs as unsupported whatever their action
         with pytest.raises((ValueError, AttributeError)):
             gym.make(env_id, config=CONTINUOUS)
-    kwargs = {"config": config} if config is not None else {}
-    env = gym.make(env_id, **kwargs)
+    env = gym.make(env_id) if config is None else gym.make(env_id, config=config)
     with pytest.raises(ValueError) as err:
         HighwayEnvShield(env)
     msg = str(err.value)

@@ -104,9 +104,7 @@ def _arc_to(p0: FloatArray, th0: float, p1: FloatArray) -> tuple[float, float]:
     return length, 2.0 * half / length
 
 
-def _biarc(
-    p0: FloatArray, th0: float, p1: FloatArray, th1: float
-) -> list[tuple[float, float]]:
+def _biarc(p0: FloatArray, th0: float, p1: FloatArray, th1: float) -> list[tuple[float, float]]:
     """Two arcs ``(length, curvature)`` from pose ``(p0, th0)`` to ``(p1, th1)`` (G1 at both).
 
     The equal-tangent biarc: control points ``q0 = p0 + e t0`` and ``q1 = p1 - e t1`` with
@@ -158,7 +156,7 @@ def _sine_segments(lane: SineLane, tol: float) -> list[Segment]:
         [lane.position(float(s), 0.0) for s in np.linspace(0.0, float(lane.length), 2001)]
     )
     start = lane_start_pose(lane)
-    n = max(1, int(math.ceil(float(lane.length) / 4.0)))
+    n = max(1, math.ceil(float(lane.length) / 4.0))
     while True:
         pts, th = _sine_samples(lane, n)
         segs: list[Segment] = []

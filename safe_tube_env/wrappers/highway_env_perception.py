@@ -33,6 +33,7 @@ segment).
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -143,7 +144,7 @@ class HighwayPerception:
         if not path:
             return None
         nodes = [ego.lane_index[1], *path] if path[0] != ego.lane_index[1] else path
-        return [(a, b, None) for a, b in zip(nodes[:-1], nodes[1:], strict=True)]
+        return [(a, b, None) for a, b in itertools.pairwise(nodes)]
 
     def road(self, env: Any) -> Road:
         """The ego's :class:`Road` (rebuilt as described in the module docstring)."""

@@ -64,18 +64,23 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from safe_tube_env.learning import state_residual
 from safe_tube_env.perception import Perception
+from safe_tube_env.prediction import PredictionConfig
 from safe_tube_env.wrappers.highway_env_perception import HighwayPerception
 from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "HIGHWAY_SENSOR_ACCURACY",
+    "HIGHWAY_TRAFFIC",
     "SUPPORTED_ENVS",
     "HighwayActionMap",
     "HighwayEnvShield",
     "HighwayShieldConfig",
     "check_supported",
+    "highway_shield_defaults",
 ]
 
 SUPPORTED_ENVS: tuple[str, ...] = (
@@ -86,6 +91,34 @@ SUPPORTED_ENVS: tuple[str, ...] = (
     "racetrack-v0",
 )
 """The highway-env ids the shield is benchmarked on (with a kinematic ``ContinuousAction``)."""
+
+HIGHWAY_SENSOR_ACCURACY: tuple[float, float, float, float] = (0.02, 0.02, 0.02, 0.005)
+"""Default ``ShieldConfig.sensor_accuracy`` on highway-env, (m, m, m/s, rad): highway-env's
+perception is exact, so this is a small allowance (rounding, the slip-angle plant), not noise."""
+
+HIGHWAY_TRAFFIC = PredictionConfig(
+    state_uncertainty=HIGHWAY_SENSOR_ACCURACY,
+    omega_max=2.4,
+    lane_yaw_rate=2.4,
+    lane_heading_error=0.45,
+)
+"""Default obstacle model on highway-env: its traffic, measured. highway-env's IDM drivers change
+lanes (MOBIL) with their heading up to 0.42 rad off the lane and yaw rates up to 2.31 rad/s
+(at 17.7 m/s: 41 m/s² of lateral acceleration, far beyond a real car) on ``highway-fast-v0``;
+0.29 rad and 2.14 rad/s on ``highway-v0``; 0.24 rad and 0.73 rad/s relative to the lane on
+``intersection-v1``; 0.11 rad and 0.17 rad/s on ``racetrack-v0`` (every car, every frame, two
+seeds each, 100-150 decisions). The filter's defaults (0.06 rad, 0.25 rad/s, made for
+SafeTube-v0's traffic, which keeps its lanes) would not bound these cars; 2.4 rad/s and 0.45 rad
+do. The long-term envelope of the backup check holds each car in its lane: the lane is the
+car's ``target_lane_index``, so a car that has decided to change into the ego's lane is held in
+the ego's lane from that decision on."""
+
+
+def highway_shield_defaults() -> ShieldConfig:
+    """The :class:`ShieldConfig` for highway-env: :data:`HIGHWAY_SENSOR_ACCURACY` and
+    :data:`HIGHWAY_TRAFFIC`; everything else the filter's default."""
+    return ShieldConfig(sensor_accuracy=HIGHWAY_SENSOR_ACCURACY, prediction=HIGHWAY_TRAFFIC)
+
 
 _CONFIG_HINT = 'config={"action": {"type": "ContinuousAction"}}'
 _STATUS_RANK = {"ok": 0, "fallback": 1, "infeasible": 2}
@@ -99,9 +132,7 @@ class HighwayShieldConfig:
     ----------
     shield : ShieldConfig
         The safety filter's configuration (its actuator limits, period and wheelbase come from
-        the env). highway-env's perception is exact; the default keeps the filter's default
-        ``sensor_accuracy``, which then bounds what the kinematic model cannot say about the
-        other cars' states (and is conservative).
+        the env); default :func:`highway_shield_defaults`.
     sensor_range : float
         Centre distance within which other vehicles and objects are perceived, m.
     route_length : float
@@ -112,7 +143,7 @@ class HighwayShieldConfig:
         Limit the applied braking so the car stops at 0 instead of reversing (module docstring).
     """
 
-    shield: ShieldConfig = field(default_factory=ShieldConfig)
+    shield: ShieldConfig = field(default_factory=highway_shield_defaults)
     sensor_range: float = 100.0
     route_length: float = 300.0
     lane_tol: float = 1e-7
@@ -196,8 +227,7 @@ def check_supported(env: gym.Env[Any, Any]) -> HighwayActionMap:
     ):
         kind = type(act).__name__
         detail = (
-            f" (longitudinal={act.longitudinal}, lateral={act.lateral}, "
-            f"dynamical={act.dynamical})"
+            f" (longitudinal={act.longitudinal}, lateral={act.lateral}, dynamical={act.dynamical})"
             if isinstance(act, ContinuousAction)
             else ""
         )
@@ -246,7 +276,11 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
     frame), ``correction`` (largest over the frames, normalized), ``status`` and ``reason`` (the
     worst frame's), ``invalid_action``, ``solve_time_s`` (sum over the frames), ``timings``
     (summed per component) and the last frame's ``certificate``; plus ``frames`` (the number
-    of frames shielded) and ``frame_solve_time_s`` (per frame, shape ``(frames,)``).
+    of frames shielded), ``frame_solve_time_s`` (per frame, shape ``(frames,)``), and the plant
+    mismatch seen by the GP: ``w_residual`` (frames, 4), the residual of the transition *into*
+    each frame (its perceived state minus the filter's model prediction from the previous frame,
+    in W's heading frame ``[lon, lat, v, theta]``; NaN rows where there is none) and
+    ``w_inside`` (frames, 4), whether the previous frame's W contained it.
     """
 
     def __init__(
@@ -284,6 +318,12 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
         self.last_result: FilterResult | None = None
         self.last_perception: Perception | None = None
         self.episode_cost = 0.0
+        # the last frame's perceived state, applied command, W box and its frame (for coverage)
+        self._w_prev: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float] | None = None
+        self._frame_residual: tuple[FloatArray, NDArray[np.bool_]] = (
+            np.full(4, np.nan),
+            np.zeros(4, dtype=bool),
+        )
 
     # ------------------------------------------------------------------ gym
     def reset(
@@ -302,20 +342,44 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
         self.last_result = None
         self.last_perception = self.perception_builder.perceive(base)
         self.episode_cost = 0.0
+        self._w_prev = None
         info["cost"] = 0.0
         info["episode_cost"] = 0.0
         return obs, info
+
+    def _w_residual(self, x: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Residual of the last frame's transition in W's frame, and whether W held it, (4,).
+
+        ``x - f(x_prev, u_prev)`` with the filter's nominal model ``f``, rotated into the heading
+        frame of the reference the filter used (``x_ref[0, 3]``, the frame of its W); NaN
+        before the first frame or when the last frame had no W.
+        """
+        nan = np.full(4, np.nan)
+        if self._w_prev is None:
+            return nan, np.zeros(4, dtype=bool)
+        xp, up, lo, hi, th = self._w_prev
+        r = state_residual(x, self.filter.model.step(xp, up, self.frame_dt))
+        c, s = math.cos(th), math.sin(th)
+        rw = np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1], r[2], r[3]])
+        return rw, (rw >= lo - 1e-12) & (rw <= hi + 1e-12)
 
     def _shield_frame(
         self, base: Any, u_policy: FloatArray | None, now: float
     ) -> tuple[FilterResult, FloatArray]:
         perception = self.perception_builder.perceive(base, time=now)
         self.last_perception = perception
+        rw, inside = self._w_residual(perception.ego)
+        self._frame_residual = (rw, inside)
         result = self.filter.project(perception, u_policy)
         u = np.asarray(result.u, dtype=float).copy()
         if self.config.no_reverse:
             a_stop = -max(float(base.vehicle.speed), 0.0) / self.frame_dt
             u[0] = max(u[0], a_stop)
+        if result.W is not None and self.config.shield.robust:
+            th = float(result.x_ref[0, 3]) if result.x_ref is not None else float(perception.ego[3])
+            self._w_prev = (perception.ego.copy(), u.copy(), result.W.lo, result.W.hi, th)
+        else:
+            self._w_prev = None
         return result, u
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -341,6 +405,8 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
         reason = ""
         corrections: list[float] = []
         times = np.zeros(frames)
+        residuals = np.full((frames, 4), np.nan)
+        inside = np.zeros((frames, 4), dtype=bool)
         timings: dict[str, float] = {}
         result: FilterResult | None = None
         applied = np.zeros(2)
@@ -353,6 +419,7 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
             tic = time.perf_counter()
             result, u = self._shield_frame(base, u_policy, t0 + j * self.frame_dt)
             times[j] = time.perf_counter() - tic
+            residuals[j], inside[j] = self._frame_residual
             applied = self.action_map.to_normalized(u)
             if valid:
                 corrections.append(float(np.linalg.norm(applied - np.clip(act, -1.0, 1.0))))
@@ -404,5 +471,7 @@ class HighwayEnvShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, An
             "certificate": result.certificate(),
             "frames": frames,
             "frame_solve_time_s": times,
+            "w_residual": residuals,
+            "w_inside": inside,
         }
         return obs, reward, terminated, truncated, info

@@ -53,7 +53,7 @@ def safety_gymnasium_step(
 
 
 class SafetyGymnasiumStep(gym.Wrapper[Any, Any, Any, Any]):
-    """Returns Safety-Gymnasium's ``(obs, reward, cost, terminated, truncated, info)`` from ``step``.
+    """Steps with Safety-Gymnasium's ``(obs, reward, cost, terminated, truncated, info)``.
 
     Parameters
     ----------
