@@ -5,6 +5,10 @@
     safe-tube demo [--scenario intersection] [--controller tube] [--noise paper]
                    [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
+    safe-tube bench highway-env [--seeds N] [--envs ...] [--policies ...] [--out DIR] [...]
+
+``bench highway-env`` runs ``benchmarks/highway_env_shield.py`` of the source checkout (the
+benchmarks are not installed).
 """
 
 from __future__ import annotations
@@ -75,6 +79,27 @@ def _demo(args: argparse.Namespace) -> int:
     return 1 if collision else 0
 
 
+def _bench_highway_env(argv: list[str]) -> int:
+    """Run ``benchmarks/highway_env_shield.py`` of the source checkout with ``argv``."""
+    import importlib.util
+
+    import safe_tube_env
+
+    script = Path(safe_tube_env.__file__).resolve().parents[1] / "benchmarks"
+    script = script / "highway_env_shield.py"
+    if not script.is_file():
+        print(
+            f"safe-tube bench highway-env needs the source checkout: {script} not found",
+            file=sys.stderr,
+        )
+        return 2
+    spec = importlib.util.spec_from_file_location("highway_env_shield_bench", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return int(mod.main(argv, prog="safe-tube bench highway-env"))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``safe-tube`` console script."""
     from safe_tube_env.envs.config import SCENARIOS
@@ -102,7 +127,14 @@ def main(argv: list[str] | None = None) -> int:
         help="nominal vs tube MPC on the paper's scenarios (options: bench nominal-vs-tube -h)",
         add_help=False,
     )
+    bsub.add_parser(
+        "highway-env",
+        help="HighwayEnvShield on highway-env's own envs (options: bench highway-env -h)",
+        add_help=False,
+    )
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["bench", "highway-env"]:
+        return _bench_highway_env(argv[2:])
     if argv[:2] == ["bench", "nominal-vs-tube"]:
         # the benchmark parses its own options (in order: `--episodes 3` is one option)
         from safe_tube_env.evaluation import main as nvt_main

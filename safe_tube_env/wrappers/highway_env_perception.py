@@ -20,6 +20,12 @@ lane's centre, which is highway-env's own ``on_road`` test (``AbstractLane.on_la
 within half the lane width). Without it a car in an outer lane, with the tube's margins, does not
 fit its own lane and every backup there is off the road.
 
+A chain stops where the next lane turns back by more than 90 degrees (in the intersection the
+outbound lane's end node also starts the inbound lane of the same road; following it would be a
+U-turn bridged by a 1 m radius arc, and one such arc in the reference makes
+:meth:`Road.offroad_polygons`, which sizes its chord correction by the reference's largest
+curvature, cover the whole road: IRIS then found its seed inside the off-road area).
+
 The road is rebuilt when the ego leaves the segments its route covers or gets within half the
 ``route_length`` of the reference's end, and kept otherwise (a lane change on the same segment
 keeps the same road, so the planner's Frenet frame stays put).
@@ -107,6 +113,10 @@ class HighwayPerception:
             nxt = network.next_lane(cur, route=rt, position=end)
             if nxt is None or tuple(nxt) == tuple(cur) or tuple(nxt) in lanes:
                 break
+            cur_lane, nxt_lane = network.get_lane(cur), network.get_lane(nxt)
+            turn = float(nxt_lane.heading_at(0.0)) - float(cur_lane.heading_at(cur_lane.length))
+            if abs((turn + math.pi) % (2.0 * math.pi) - math.pi) > 0.5 * math.pi:
+                break  # a road that leads back (the intersection's outer node): not a route
             lanes.append(tuple(nxt))
             ahead += float(network.get_lane(nxt).length)
         return tuple(lanes)
