@@ -261,6 +261,16 @@ def test_gym_make_spec_rebuilds_both_shielded_stacks() -> None:
     assert tube.spec is not None
     tube2 = gym.make(tube.spec)
     assert isinstance(tube2, TubeMPCShield) and tube2.config.robust is False
+    tube2.reset(seed=0)
+    tube_info = tube2.step(np.zeros(2, dtype=np.float32))[4]
+    # the same info["shield"] keys as TubeMPCShield's (plus the per-frame ones)
+    assert set(tube_info["shield"]) <= set(r1[4]["shield"])
+    assert set(r1[4]["shield"]) - set(tube_info["shield"]) == {
+        "frames",
+        "frame_solve_time_s",
+        "w_residual",
+        "w_inside",
+    }
     env.close()
     again.close()
 
@@ -286,3 +296,34 @@ def test_safetube_episode_cost_and_six_value_step() -> None:
     plain.reset(seed=0)
     with pytest.raises(ValueError, match="no 'cost'"):
         plain.step(0)
+
+
+def test_cli_bench_highway_env_records_match_a_direct_rollout(tmp_path: Any) -> None:
+    """``safe-tube bench highway-env`` on one cell; the unshielded record is highway-env's own
+    rollout of the same policy and seed (rerun here), the shielded one is scored alike."""
+    import json
+
+    from safe_tube_env.cli import main
+
+    out = tmp_path / "hw"
+    argv = ["bench", "highway-env", "--seeds", "1", "--envs", "exit-v0"]
+    assert main([*argv, "--policies", "full", "--no-gif", "--out", str(out)]) == 0
+    recs = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    assert sorted(r["shielded"] for r in recs) == [False, True]
+    assert (out / "results.md").read_text().count("| full |") == 2
+    assert (out / "rates.png").stat().st_size > 0
+    env = gym.make("exit-v0", config=CONTINUOUS)
+    env.reset(seed=0)
+    ret, steps = 0.0, 0
+    while True:
+        _, r, term, trunc, _ = env.step(np.array([1.0, 0.0], dtype=np.float32))
+        ret, steps = ret + float(r), steps + 1
+        if term or trunc:
+            break
+    base: Any = env.unwrapped
+    plain = next(r for r in recs if not r["shielded"])
+    assert plain["return"] == pytest.approx(ret, abs=1e-9) and plain["steps"] == steps
+    assert plain["crashed"] == bool(base.vehicle.crashed)
+    shielded = next(r for r in recs if r["shielded"])
+    assert shielded["frames"] == 5 * shielded["steps"]  # exit-v0: 5 frames per decision
+    env.close()
