@@ -269,8 +269,17 @@ def _rate(k: int, n: int) -> str:
     return f"{k}/{n} [{100 * lo:.1f}, {100 * hi:.1f}] %"
 
 
+def paired(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records whose (env, policy, seed) was run both unshielded and shielded."""
+    have: dict[tuple[str, str, int], set[bool]] = {}
+    for r in records:
+        have.setdefault((r["env"], r["policy"], int(r["seed"])), set()).add(bool(r["shielded"]))
+    return [r for r in records if len(have[(r["env"], r["policy"], int(r["seed"]))]) == 2]
+
+
 def summarize(records: list[dict[str, Any]]) -> str:
-    """Markdown: one table per env, a crash list and the W-coverage table."""
+    """Markdown: one table per env, a crash list and the W-coverage table (paired seeds)."""
+    records = paired(records)
     lines: list[str] = []
     cells: dict[tuple[str, str, bool], list[dict[str, Any]]] = {}
     for r in records:
@@ -355,6 +364,7 @@ def draw_figure(records: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    records = paired(records)
     labels, data = [], []
     for env_id in ENVS:
         for pol in POLICIES:
@@ -453,8 +463,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
                 f"v={rec['mean_speed']:.1f} wall={rec['wall_s']:.1f}s",
                 flush=True,
             )
-    n_seeds = {(r["env"], r["policy"]): 0 for r in records}
-    for r in records:
+    n_seeds = {(r["env"], r["policy"]): 0 for r in paired(records)}
+    for r in paired(records):
         if r["shielded"]:
             n_seeds[(r["env"], r["policy"])] += 1
     head = [
@@ -463,8 +473,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         f"Date {_dt.date.today().isoformat()}, sources `{code}`, highway-env "
         f"{_highway_env_version()}; {min(n_seeds.values(), default=0)}-"
         f"{max(n_seeds.values(), default=0)} seeds per cell (the issue asks for 100; the run "
-        "is sized to the CPU budget), the same seeds shielded and unshielded. Made by "
-        "`benchmarks/highway_env_shield.py`.",
+        "is sized to the CPU budget), the same seeds shielded and unshielded (unpaired records "
+        "left out). Made by `benchmarks/highway_env_shield.py`.",
         "",
     ]
     md = "\n".join(head) + summarize(records)
