@@ -1151,6 +1151,7 @@ def _stop_profiles(
     cruise_time: float = 0.0,
     cruise_accel: float = 0.0,
     v_cap: float = np.inf,
+    lateral_length: float = 0.0,
 ) -> FloatArray:
     """Time grid and Frenet profiles of :func:`emergency_stop_plan`.
 
@@ -1176,6 +1177,9 @@ def _stop_profiles(
         Acceleration during that phase, m/s² (``>= 0``; 0 keeps the speed).
     v_cap : float
         Speed at which the acceleration of the phase stops, m/s.
+    lateral_length : float
+        Arc length over which the lateral quintic reaches ``d_lane``, m (``<= 0``: the
+        stopping distance from ``v0``).
 
     Returns
     -------
@@ -1197,7 +1201,7 @@ def _stop_profiles(
     if lateral:
         dp0 = d_dot0 / v0
         dpp0 = (d_ddot0 - dp0 * s_ddot0) / (v0 * v0)
-        tt = s_end
+        tt = lateral_length if lateral_length > 0.0 else s_end
         T2 = tt * tt
         T3 = tt * tt * tt
         r0 = d_lane - (d0 + dp0 * tt + 0.5 * dpp0 * T2)
@@ -1237,7 +1241,7 @@ def _stop_profiles(
         out[8, k] = sd
         out[9, k] = sdd
         if lateral:
-            sg = min(sigma, s_end)
+            sg = min(sigma, lateral_length if lateral_length > 0.0 else s_end)
             p2 = sg * sg
             p3 = sg**3.0
             p4 = sg**4.0
@@ -1586,6 +1590,8 @@ def emergency_stop_plan(
     ego_width: float = 2.0,
     cruise_time: float = 0.0,
     cruise_accel: float = 0.0,
+    lateral_target: float | None = None,
+    lateral_length: float = 0.0,
 ) -> Plan:
     """Maximum braking along the current lane: the safety shield's backup trajectory.
 
@@ -1601,6 +1607,12 @@ def emergency_stop_plan(
     front of it); the current offset is held throughout. With ``cruise_accel > 0`` that phase
     accelerates at ``cruise_accel`` (up to ``config.v_max``) instead of keeping the speed (the
     *accelerate through, then brake* backup).
+
+    With ``lateral_target`` the lateral quintic ends at that offset instead of the nearest lane
+    centre, over ``lateral_length`` m of travel (the arc length a lane-changing plan still
+    needs to reach its target lane), also during a keep-speed or accelerating phase: the
+    *brake along the planned lane change* backup. It is used when the car moves at least
+    1 m/s and ``lateral_length >= 1`` m; otherwise the default lateral motion applies.
 
     Parameters
     ----------
@@ -1622,6 +1634,10 @@ def emergency_stop_plan(
     cruise_accel : float, optional
         Acceleration of that phase, m/s² (``>= 0``; the caller keeps it within what the car can
         track, the acceleration limit is not checked).
+    lateral_target : float or None, optional
+        Lateral offset the backup moves to, m (``None``: the nearest lane centre).
+    lateral_length : float, optional
+        Arc length of that lateral move, m (used with ``lateral_target``).
 
     Returns
     -------
@@ -1639,6 +1655,13 @@ def emergency_stop_plan(
         raise ValueError(
             f"cruise_accel must be a finite acceleration >= 0 m/s², got {cruise_accel!r}"
         )
+    if lateral_target is not None and not (
+        np.isfinite(lateral_target) and np.isfinite(lateral_length)
+    ):
+        raise ValueError(
+            "lateral_target and lateral_length must be finite, "
+            f"got {lateral_target!r} and {lateral_length!r}"
+        )
     cfg = PlannerConfig() if config is None else config
     ego = ego_frenet_state
     v0 = max(float(ego.s_dot), 0.0)
@@ -1650,6 +1673,10 @@ def emergency_stop_plan(
     for lane in lanes:  # nearest lane centre (the first of equally near ones)
         if abs(float(lane) - d0) < abs(d_lane - d0):
             d_lane = float(lane)
+    lateral = v0 >= 1.0 and s_end >= 10.0 and cruise_time == 0.0
+    lat_len = 0.0
+    if lateral_target is not None and v0 >= 1.0 and lateral_length >= 1.0:
+        d_lane, lat_len, lateral = float(lateral_target), float(lateral_length), True
     rows = _stop_profiles(
         float(cfg.dt),
         cfg.n_steps + 1,
@@ -1661,10 +1688,11 @@ def emergency_stop_plan(
         float(ego.d_ddot),
         float(ego.s_ddot),
         d_lane,
-        v0 >= 1.0 and s_end >= 10.0 and cruise_time == 0.0,
+        lateral,
         float(cruise_time),
         float(cruise_accel) if cruise_time > 0.0 else 0.0,
         float(cfg.v_max),
+        lat_len,
     )
     rx, ry, rth, rk = (
         np.ascontiguousarray(z, dtype=np.float64) for z in road.reference.evaluate(rows[7])

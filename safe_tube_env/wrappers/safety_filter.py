@@ -86,6 +86,7 @@ from safe_tube_env.planning.frenet_planner import (
     emergency_stop_plan,
     first_conflict_steps,
 )
+from safe_tube_env.planning.replan import replan_start
 from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
 
 FloatArray = NDArray[np.float64]
@@ -625,6 +626,9 @@ class SafetyFilter:
         self._backup_cruise_accel = 0.0  # acceleration of the committed backup's first phase
         # deceleration the committed backup was planned with (None: the last resort's braking)
         self._backup_a_brake: float | None = None
+        # lateral move of the committed backup: (target offset d, arc length s where it ends),
+        # m; None: braking toward the nearest lane centre (see _adopt_backup)
+        self._backup_lateral: tuple[float, float] | None = None
         self._last_x_ref: FloatArray | None = None
         self._offroad_cache: tuple[Any, FloatArray, list[FloatArray], float] | None = None
         self._backup_obstacles: PreparedObstacles = PreparedObstacles.from_obstacles([])
@@ -936,8 +940,13 @@ class SafetyFilter:
         cruise_time: float = 0.0,
         cruise_accel: float = 0.0,
         a_brake: float | None = None,
+        lateral_end: tuple[float, float] | None = None,
     ) -> tuple[bool, Plan]:
         """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
+
+        ``lateral_end = (d, s)`` moves the backup to the offset ``d`` (m) by the arc length
+        ``s`` (m) instead of to the nearest lane centre: the lane a lane-changing plan heads
+        for (:meth:`_adopt_backup`).
 
         With ``cruise_accel > 0`` (m/s²) the first phase accelerates instead of keeping speed.
         ``a_brake`` (m/s², negative) overrides this step's backup deceleration (the
@@ -953,8 +962,12 @@ class SafetyFilter:
         v = max(float(x_start[2]), 0.0)
         length = perception.ego_length + 2.0 * margin + v * cfg_p.dt  # swept over one step
         width = perception.ego_width + 2.0 * margin
+        start = self._frenet(perception, x_start)
+        lat_d, lat_len = None, 0.0
+        if lateral_end is not None:
+            lat_d, lat_len = lateral_end[0], lateral_end[1] - float(start.s)
         plan = emergency_stop_plan(
-            self._frenet(perception, x_start),
+            start,
             perception.road,
             cfg_p,
             occupancy=occ_backup,
@@ -962,6 +975,8 @@ class SafetyFilter:
             ego_width=width,
             cruise_time=cruise_time,
             cruise_accel=cruise_accel,
+            lateral_target=lat_d,
+            lateral_length=lat_len,
         )
         ok = (
             bool(plan.feasible)
@@ -980,15 +995,34 @@ class SafetyFilter:
         (``accelerating_backups``), each of ``cruise_times`` accelerating at ``_a_pass``. The
         first verified backup becomes the committed one (with its braking start, first-phase
         acceleration and final lane offset).
+
+        When the current Frenet plan changes lanes, the same backups are then tried moving to
+        the plan's target offset along the arc length the plan needs for it
+        (:meth:`_lane_change_end`) instead of to the nearest lane centre. A backup that brakes
+        back into the lane of the car being overtaken cannot be verified once the ego is
+        closing in on it at speed, although braking in the lane the plan moves to is clear:
+        without these backups every overtake that starts behind the slower car was refused
+        mid-change and the car fell back to following it.
         """
         tries = [(0.0, 0.0), *((c, 0.0) for c in self.config.cruise_times)]
         if self._accel_backups and self._a_pass > 0.0:
             tries += [(c, self._a_pass) for c in self.config.cruise_times]
-        for cruise, accel in tries:
+        lane_change = self._lane_change_end(perception, sol.xbar[1])
+        laterals: list[tuple[float, float] | None] = [None]
+        if lane_change is not None:
+            laterals.append(lane_change)
+        for lateral, (cruise, accel) in itertools.product(laterals, tries):
             ok, bplan = self._verify_backup(
-                perception, sol.xbar[1], occ_backup, margin, cruise_time=cruise, cruise_accel=accel
+                perception,
+                sol.xbar[1],
+                occ_backup,
+                margin,
+                cruise_time=cruise,
+                cruise_accel=accel,
+                lateral_end=lateral,
             )
             if ok:
+                self._backup_lateral = lateral
                 t_b = perception.time + self.dt
                 self._backup = Trajectory(t_b, self.config.planner.dt, bplan.states())
                 self._backup_brake_time = t_b + cruise
@@ -997,6 +1031,33 @@ class SafetyFilter:
                 self._safe_lane_d = float(bplan.d[-1])
                 return True
         return False
+
+    def _lane_change_end(
+        self, perception: Perception, x_start: FloatArray
+    ) -> tuple[float, float] | None:
+        """Where the current plan's lateral move ends, ``(d_T, s_T)`` (m), or ``None``.
+
+        ``d_T`` is the plan's final offset and ``s_T`` its arc length at the candidate's
+        terminal time (when ``d`` reaches ``d_T``). ``None`` when the plan is an emergency plan,
+        or ends within 0.1 m of ``x_start``'s offset, or its move is over by ``x_start`` (the
+        default backups then apply: toward the nearest lane centre, or holding the offset
+        when the stopping distance is under 10 m, which mid-change is straddling two lanes).
+        """
+        plan = self._plan
+        if plan is None or plan.emergency or not plan.feasible:
+            return None
+        ref = perception.road.reference
+        s0, d0 = ref.to_frenet(np.asarray(x_start[:2], dtype=float))
+        d_T = float(plan.d[-1])
+        if abs(d_T - float(d0)) < 0.1:
+            return None
+        T = float(plan.t[-1])
+        if plan.candidates is not None and plan.best_index >= 0:
+            T = float(plan.candidates.terminal_time[plan.best_index])
+        s_T = float(np.interp(T, plan.t, plan.s))
+        if s_T - float(s0) < 1.0:
+            return None
+        return d_T, s_T
 
     def _tail_is_clear(
         self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
@@ -1278,8 +1339,13 @@ class SafetyFilter:
             a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
             if x[2] < 1.0:
                 a_now = max(a_now, 0.0)
+            # temporal consistency (Werling et al. 2010): continue the previous plan while the
+            # car follows it, else start afresh from the perceived state (planning.replan)
+            start, _ = replan_start(
+                self._plan, perception.time - self._plan_time, self._frenet(perception, x_nom, a_now)
+            )
             self._plan = planner.plan(
-                self._frenet(perception, x_nom, a_now),
+                start,
                 occ,
                 perception.road,
                 ego_length=perception.ego_length + 2.0 * margin_plan,
@@ -1462,6 +1528,7 @@ class SafetyFilter:
                 cruise_time=cruise,
                 cruise_accel=self._backup_cruise_accel if cruise > 0.0 else 0.0,
                 a_brake=a_ver,
+                lateral_end=self._backup_lateral,
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
@@ -1523,6 +1590,7 @@ class SafetyFilter:
         self._backup_brake_time = perception.time
         self._backup_cruise_accel = 0.0
         self._backup_a_brake = None
+        self._backup_lateral = None
 
     def _shifted(self, now: float, states: FloatArray) -> Trajectory:
         """A plan of ``states`` (planner steps from ``now``) as a backup starting at ``now + dt``.
@@ -1593,6 +1661,10 @@ class SafetyFilter:
             ego_width=width,
             cruise_time=cruise,
             cruise_accel=self._backup_cruise_accel,
+            lateral_target=None if self._backup_lateral is None else self._backup_lateral[0],
+            lateral_length=0.0
+            if self._backup_lateral is None
+            else self._backup_lateral[1] - float(frenet.s),
         )
         why = "braking at the limit would stop in the predicted path"
         if not cont.feasible:
