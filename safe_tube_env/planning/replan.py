@@ -11,7 +11,9 @@ cycle from the previous plan's state at the current time ("temporal consistency"
 re-initializing from the measurement only when the car has left the plan.
 
 :func:`replan_start` is that rule. The previous plan is continued when the measured state is
-within :class:`ReplanTolerance` of it (the tracking error and the perception noise); else the
+within :class:`ReplanTolerance` of it in position and speed (the tracking error and the
+perception noise; the lateral speed is not compared: at 17 m/s a 0.1 rad heading error of the
+perception is 1.7 m/s of lateral speed, and a real deviation shows in ``d`` soon); else the
 measured state is used, with the start acceleration of the measured state reset to 0 (the
 acceleration of a car that left its plan is the command of whatever replaced it, e.g. the
 safety filter's braking, not a state the new plan must continue; the actuator changes it
@@ -44,8 +46,6 @@ class ReplanTolerance:
         Across the road, m.
     s_dot : float
         Speed along the road, m/s.
-    d_dot : float
-        Lateral speed, m/s.
     max_age : float
         The previous plan is continued only if it was made at most this long ago, s.
     """
@@ -53,11 +53,10 @@ class ReplanTolerance:
     s: float = 1.5
     d: float = 0.5
     s_dot: float = 1.0
-    d_dot: float = 0.6
     max_age: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("s", "d", "s_dot", "d_dot", "max_age"):
+        for name in ("s", "d", "s_dot", "max_age"):
             val = getattr(self, name)
             if not np.isfinite(val) or val <= 0.0:
                 raise ValueError(f"ReplanTolerance.{name} must be finite and > 0, got {val!r}")
@@ -106,7 +105,6 @@ def replan_start(
             abs(p["s"] - float(measured.s)) <= tol.s
             and abs(p["d"] - float(measured.d)) <= tol.d
             and abs(p["s_dot"] - float(measured.s_dot)) <= tol.s_dot
-            and abs(p["d_dot"] - float(measured.d_dot)) <= tol.d_dot
         ):
             return FrenetState(**p), True
     fresh = FrenetState(

@@ -80,7 +80,7 @@ from safe_tube_env.geometry.windowed_region import time_windowed_faces
 from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, state_residual
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan, PlannerConfig
-from safe_tube_env.planning.frenet import cartesian_to_frenet
+from safe_tube_env.planning.frenet import cartesian_to_frenet, frenet_to_cartesian
 from safe_tube_env.planning.frenet_planner import (
     COLLISION,
     emergency_stop_plan,
@@ -722,8 +722,16 @@ class SafetyFilter:
         x: FloatArray,
         mpc: TubeMPC | NominalMPC,
         W: DisturbanceBound,
+        heading: float | None = None,
     ) -> tuple[FloatArray, float]:
         """The perceived state with its heading moved toward the road's, inside the tube.
+
+        ``heading`` (rad) replaces the road's heading as the target: the heading of the Frenet
+        plan the car is following, at the current time (:meth:`project`). Mid-lane-change that
+        heading is the road's plus ``atan(d_dot / s_dot)``; moving the nominal start to the
+        road's heading there told the MPC that the car drives parallel to the road, and its
+        feedback ``K (x - xbar)`` steered the true heading back to the road's at every step:
+        the lane change never got under way.
 
         The robust MPC needs ``x - xbar_0 in Z`` and ``|theta_bar_0 - theta_ref_0| <= h``, so
         any start heading ``theta_ref_0`` of the reference with ``theta_ref_0 - theta_hat`` in
@@ -764,8 +772,11 @@ class SafetyFilter:
         if hi < lo:
             return x, c
         ref = perception.road.reference
-        s, _ = ref.to_frenet(x[:2])
-        th_road = float(ref.evaluate(float(s))[2])
+        if heading is None:
+            s, _ = ref.to_frenet(x[:2])
+            th_road = float(ref.evaluate(float(s))[2])
+        else:
+            th_road = float(heading)
         to_road = float(np.angle(np.exp(1j * (th_road - float(x[3])))))
         eps = min(0.005, 0.5 * (hi - lo))
         shift = min(max(to_road, lo + eps), hi - eps)
@@ -944,9 +955,11 @@ class SafetyFilter:
     ) -> tuple[bool, Plan]:
         """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
 
-        ``lateral_end = (d, s)`` moves the backup to the offset ``d`` (m) by the arc length
-        ``s`` (m) instead of to the nearest lane centre: the lane a lane-changing plan heads
-        for (:meth:`_adopt_backup`).
+        ``lateral_end = (d, s)`` moves the backup to the offset ``d`` (m) instead of to the
+        nearest lane centre: the lane a lane-changing plan heads for (:meth:`_adopt_backup`).
+        The move ends at the arc length ``s`` (m) or where the backup stops, whichever comes
+        first: at speed the plan spreads a lane change over 60-80 m, and a backup that stops
+        after 25 m along that path has hardly left the slower car's lane.
 
         With ``cruise_accel > 0`` (m/s²) the first phase accelerates instead of keeping speed.
         ``a_brake`` (m/s², negative) overrides this step's backup deceleration (the
@@ -965,7 +978,10 @@ class SafetyFilter:
         start = self._frenet(perception, x_start)
         lat_d, lat_len = None, 0.0
         if lateral_end is not None:
-            lat_d, lat_len = lateral_end[0], lateral_end[1] - float(start.s)
+            lat_d = lateral_end[0]
+            lat_len = self._lateral_length(
+                lateral_end, float(start.s), v, cruise_time, cruise_accel, a_b
+            )
         plan = emergency_stop_plan(
             start,
             perception.road,
@@ -1031,6 +1047,24 @@ class SafetyFilter:
                 self._safe_lane_d = float(bplan.d[-1])
                 return True
         return False
+
+    def _lateral_length(
+        self,
+        lateral_end: tuple[float, float],
+        s0: float,
+        v: float,
+        cruise_time: float,
+        cruise_accel: float,
+        a_brake: float,
+    ) -> float:
+        """Arc length of a backup's lateral move toward ``lateral_end = (d, s)``, m.
+
+        From ``s0`` to ``s`` or to where the backup (speed ``v``, a ``cruise_time`` s phase at
+        ``cruise_accel``, then braking at ``a_brake < 0``) stops, whichever is shorter.
+        """
+        v1 = min(v + cruise_accel * cruise_time, max(v, self.config.planner.v_max))
+        s_stop = 0.5 * (v + v1) * cruise_time + v1 * v1 / (-2.0 * a_brake)
+        return min(lateral_end[1] - s0, s_stop)
 
     def _lane_change_end(
         self, perception: Perception, x_start: FloatArray
@@ -1330,20 +1364,32 @@ class SafetyFilter:
         # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted),
         # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
-        x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W)
+        # temporal consistency (Werling et al. 2010): continue the previous plan while the car
+        # follows it (position and speed, planning.replan), and start the nominal at the plan's
+        # heading then; else start afresh from the perceived state, at the road's heading
+        start, follows = replan_start(
+            self._plan, perception.time - self._plan_time, self._frenet(perception, x)
+        )
+        th_follow: float | None = None
+        if follows:
+            th_follow = float(
+                frenet_to_cartesian(
+                    perception.road.reference,
+                    start.s,
+                    start.s_dot,
+                    start.s_ddot,
+                    start.d,
+                    start.d_dot,
+                    start.d_ddot,
+                ).theta
+            )
+        x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W, th_follow)
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
-            # the plan starts from the commanded acceleration; a standing car pressing the
-            # brake does not decelerate (a negative start at v = 0 would make every candidate
-            # reverse)
-            a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
-            if x[2] < 1.0:
-                a_now = max(a_now, 0.0)
-            # temporal consistency (Werling et al. 2010): continue the previous plan while the
-            # car follows it, else start afresh from the perceived state (planning.replan)
-            start, _ = replan_start(
-                self._plan, perception.time - self._plan_time, self._frenet(perception, x_nom, a_now)
-            )
+            if not follows:
+                # afresh, at zero acceleration: the last command of a car that left its plan
+                # (the braking of a refused step, say) is not a state the new plan continues
+                start = self._frenet(perception, x_nom, 0.0)
             self._plan = planner.plan(
                 start,
                 occ,
@@ -1664,7 +1710,14 @@ class SafetyFilter:
             lateral_target=None if self._backup_lateral is None else self._backup_lateral[0],
             lateral_length=0.0
             if self._backup_lateral is None
-            else self._backup_lateral[1] - float(frenet.s),
+            else self._lateral_length(
+                self._backup_lateral,
+                float(frenet.s),
+                v,
+                cruise,
+                self._backup_cruise_accel,
+                self._a_brake,
+            ),
         )
         why = "braking at the limit would stop in the predicted path"
         if not cont.feasible:
