@@ -35,8 +35,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 SCENARIOS = ("overtake", "intersection", "curve")
-CONTROLLERS = ("nominal", "tube", "tube-oracle")
-DEFAULT_MAX_STEPS = 400  # steps per episode (0.05 s each) when a job does not say
+CONTROLLERS = ("nominal", "tube", "tube-oracle", "planner-oracle")
+"""``planner-oracle`` is the upper bound of the task metrics: the same Frenet planner fed the
+true ego and traffic states (no perception error), no shield (no backup check, no IRIS, no
+tube), its plan tracked by the nominal MPC on the true state (EVALUATION ONLY)."""
+DEFAULT_MAX_STEPS = 0  # steps per episode (0.05 s each); 0: the scenario's own duration
 NOISES = ("paper", "strong", "extreme")
 
 
@@ -145,6 +148,68 @@ def _target_xy(base: Any) -> np.ndarray | None:
     return np.asarray(traffic.states()[idx[0], :2], dtype=float)
 
 
+class _PlannerOracle:
+    """EVALUATION ONLY: the ``planner-oracle`` controller (see :data:`CONTROLLERS`).
+
+    The full-stack filter with the nominal MPC, the backup check off and a zero sensor
+    accuracy, fed a perception built from the simulator's true ego and traffic states (the cars
+    within the sensor range, as the env perceives them). SB3-style ``predict`` like the agents.
+    """
+
+    robust = False
+
+    def __init__(self, env: Any) -> None:
+        from safe_tube_env.wrappers import ShieldConfig
+        from safe_tube_env.wrappers.safety_filter import SafetyFilter
+
+        base = env.unwrapped
+        self.env = env
+        self.action_scale = base.action_scale
+        cfg = ShieldConfig(robust=False, backup_check=False, sensor_accuracy=(0.0,) * 4)
+        self.filter = SafetyFilter(
+            cfg,
+            dt=float(base.dt),
+            wheelbase=float(base.config.wheelbase),
+            u_low=self.action_scale.low,
+            u_high=self.action_scale.high,
+        )
+        self.last_result: Any = None
+
+    def _true_perception(self) -> Any:
+        from dataclasses import replace
+
+        from safe_tube_env.perception import PerceivedObstacle
+
+        base = self.env.unwrapped
+        p = base.perception
+        traffic = base._traffic
+        x = np.asarray(base._x, dtype=float)
+        states = traffic.states()
+        sizes = traffic.sizes()
+        seen = np.flatnonzero(
+            np.hypot(states[:, 0] - x[0], states[:, 1] - x[1]) <= base.config.sensor_range
+        )
+        obstacles = tuple(
+            PerceivedObstacle(
+                state=states[i].copy(),
+                length=float(sizes[i, 0]),
+                width=float(sizes[i, 1]),
+                lane=traffic.lane_of(int(i)),
+            )
+            for i in seen
+        )
+        return replace(p, ego=x.copy(), obstacles=obstacles)
+
+    def predict(self, observation: Any, **_: Any) -> tuple[np.ndarray, None]:
+        """The normalized action of the plan-tracking nominal MPC on the true state."""
+        p = self._true_perception()
+        if p.time <= 0.0:
+            self.filter.reset()
+        res = self.filter.project(p, None)
+        self.last_result = res
+        return self.action_scale.to_normalized(res.u).astype(np.float32), None
+
+
 def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     """Run one episode and return its record (JSON-serializable)."""
     import gymnasium as gym
@@ -171,6 +236,8 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         agent = TubeMPCAgent(env)
     elif controller == "tube-oracle":
         agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
+    elif controller == "planner-oracle":
+        agent = _PlannerOracle(env)
     else:
         raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
     model = KinematicBicycle(float(base.config.wheelbase))
@@ -184,6 +251,11 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     covered = cov_checked = 0
     timings: dict[str, list[float]] = {}
     pass_time: float | None = None
+    from safe_tube_env.liveness import CRAWL_SPEED, road_ahead_clear, stall_runs
+
+    live_t: list[float] = []
+    live_v: list[float] = []
+    live_clear: list[bool] = []
     traj: dict[str, list[Any]] = {
         k: [] for k in ("t", "perceived", "true", "target", "dist_true", "dist_perceived", "v")
     }
@@ -191,7 +263,10 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     prev = None  # (result, perceived x, applied u)
     ref = info["perception"].road.reference
     max_steps = int(job.get("max_steps", DEFAULT_MAX_STEPS))
-    for _ in range(max_steps):
+    n_budget = max_steps
+    if n_budget <= 0:  # the scenario's own duration (the env truncates there)
+        n_budget = math.ceil(base.spec_scenario.max_time / base.dt - 1e-9)
+    for _ in range(n_budget):
         x_now = np.asarray(info["perception"].ego, dtype=float)
         if prev is not None:
             res_p, x_p, u_p = prev
@@ -231,6 +306,20 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         collision |= bool(info["collision"])
         offroad |= bool(info["offroad"])
         tgt = _target_xy(base)
+        traffic = base._traffic  # evaluation reads the simulator's truth
+        live_t.append(float(info["time"]))
+        live_v.append(float(xt[2]))
+        live_clear.append(
+            float(xt[2]) >= CRAWL_SPEED  # only a crawling car's road needs the test
+            or road_ahead_clear(
+                xt,
+                float(base.config.ego_length),
+                float(base.config.ego_width),
+                traffic.states(),
+                traffic.sizes(),
+                ref,
+            )
+        )
         if tgt is not None and pass_time is None:
             s_ego, _ = ref.to_frenet(np.asarray(xt[:2]))
             s_tgt, _ = ref.to_frenet(tgt)
@@ -261,6 +350,9 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
             break
     wall = time.perf_counter() - t0
     env.close()
+    runs = stall_runs(live_t, live_v, live_clear, float(base.dt))
+    slow_clear = [v < CRAWL_SPEED and c for v, c in zip(live_v, live_clear, strict=True)]
+    duration = float(live_t[-1]) if live_t else 0.0
     rec: dict[str, Any] = {
         "scenario": scenario,
         "noise": noise,
@@ -273,6 +365,11 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "min_gap": min_gap,
         "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
         "pass_time": pass_time,
+        "passed": pass_time is not None,
+        "duration_s": duration,
+        "clear_standstill_s": float(base.dt) * sum(slow_clear),
+        "stall_runs": [[a, b] for a, b in runs],
+        "ended_stalled": bool(runs) and runs[-1][1] >= duration - 1e-6,
         "fallback_steps": fallback,
         "infeasible_steps": infeasible,
         "containment": contained / checked if checked else None,
@@ -355,7 +452,18 @@ def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[
 
 # ----------------------------------------------------------------------------- reporting
 def summarize(records: list[dict[str, Any]]) -> str:
-    """Markdown tables, one per scenario, one row per noise x controller."""
+    """Markdown tables, one per scenario, one row per noise x controller.
+
+    Besides safety (collisions, off-road, gaps) and tracking, each row has the task metrics:
+    the target passed (intersection: the crossing passed) with its 95 % Wilson interval and the
+    median time to pass; the clear-road standstill (true speed below
+    :data:`~safe_tube_env.liveness.CRAWL_SPEED` while the road ahead is clear,
+    :func:`~safe_tube_env.liveness.road_ahead_clear`), mean seconds per episode; the episodes
+    with a stall (such a standstill of at least 1 s) and those that end in one. A table of the
+    stalls found (:func:`~safe_tube_env.liveness.find_stalls`) follows.
+    """
+    from safe_tube_env.liveness import find_stalls
+
     lines = []
     for scen in SCENARIOS:
         rows = [r for r in records if r["scenario"] == scen]
@@ -365,10 +473,13 @@ def summarize(records: list[dict[str, Any]]) -> str:
             f"### {scen}",
             "",
             "| noise | controller | episodes | collisions | collision rate [95% Wilson] | "
-            "off-road | mean min gap m | min gap m | mean speed m/s | time to pass s | "
+            "off-road | mean min gap m | min gap m | mean speed m/s | "
+            "passed target [95% Wilson] | median time to pass s | clear-road standstill s | "
+            "stalled episodes | ended stalled | "
             "fallback+infeasible steps % | tube containment % | W coverage % | "
             "loop median ms | loop p99 ms |",
-            "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "|---|---|---:|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"
+            "---:|---:|",
         ]
         for noise in NOISES:
             for ctrl in CONTROLLERS:
@@ -387,18 +498,47 @@ def summarize(records: list[dict[str, Any]]) -> str:
                 cov = [r["coverage"] for r in g if r["coverage"] is not None]
                 loop = [r["timing_ms"].get("total", float("nan")) for r in g]
                 p99 = [r["timing_p99_ms"] for r in g]
+                p_lo, p_hi = wilson_interval(len(passes), n)
+                passed = f"{len(passes)}/{n} [{p_lo:.2f}, {p_hi:.2f}]"
+                live = [r for r in g if "stall_runs" in r]
+                if live:
+                    standstill = f"{np.mean([r['clear_standstill_s'] for r in live]):.2f}"
+                    stalled = f"{sum(bool(r['stall_runs']) for r in live)}/{len(live)}"
+                    ended = f"{sum(bool(r['ended_stalled']) for r in live)}/{len(live)}"
+                else:
+                    standstill = stalled = ended = "-"
                 lines.append(
                     f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
                     f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
-                    f"{np.mean([r['mean_speed'] for r in g]):.2f} | "
-                    f"{(f'{np.mean(passes):.1f} ({len(passes)}/{n})' if passes else '-')} | "
+                    f"{np.mean([r['mean_speed'] for r in g]):.2f} | {passed} | "
+                    f"{(f'{np.median(passes):.1f}' if passes else '-')} | "
+                    f"{standstill} | {stalled} | {ended} | "
                     f"{100 * fb / max(steps, 1):.1f} | "
                     f"{(f'{100 * np.mean(cont):.2f}' if cont else '-')} | "
                     f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | "
                     f"{np.median(loop):.2f} | {np.median(p99):.2f} |"
                 )
         lines.append("")
-    comp = [r for r in records if r["controller"] != "nominal"]
+    stalls = find_stalls([r for r in records if "stall_runs" in r])
+    lines += [
+        "### Stalls (clear-road standstill of at least 1 s)",
+        "",
+        f"{len(stalls)} found"
+        + (" (the first 20, longest first):" if len(stalls) > 20 else ("." if not stalls else ":")),
+        "",
+    ]
+    if stalls:
+        lines += [
+            "| scenario | noise | controller | seed | from s | to s | until the end |",
+            "|---|---|---|---:|---:|---:|---|",
+        ]
+        for st in sorted(stalls, key=lambda z: -z.duration)[:20]:
+            lines.append(
+                f"| {st.scenario} | {st.noise} | {st.controller} | {st.seed} | "
+                f"{st.t_start:.2f} | {st.t_end:.2f} | {'yes' if st.at_end else 'no'} |"
+            )
+        lines.append("")
+    comp = [r for r in records if r["controller"] not in ("nominal", "planner-oracle")]
     if comp:
         keys = sorted({k for r in comp for k in r["timing_ms"]})
         lines += [

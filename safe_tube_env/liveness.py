@@ -131,8 +131,9 @@ def road_ahead_clear(
     vel = C[:, 2:3] * np.stack((np.cos(C[:, 3]), np.sin(C[:, 3])), axis=-1)
     centres = C[:, None, :2] + t[None, :, None] * vel[:, None, :]
     heading = np.broadcast_to(C[:, 3:4], centres.shape[:2])
+    ones = np.ones_like(heading)
     corners = rectangle_corners(
-        centres, heading, S[:, 0, None] * np.ones_like(heading), S[:, 1, None] * np.ones_like(heading)
+        centres, heading, S[:, 0, None] * ones, S[:, 1, None] * ones
     )  # (n, T, 4, 2)
     s_c, d_c = reference.to_frenet(corners.reshape(-1, 2))
     s_c = np.asarray(s_c).reshape(corners.shape[:3])

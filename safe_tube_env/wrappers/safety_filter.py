@@ -1371,7 +1371,9 @@ class SafetyFilter:
             self._plan, perception.time - self._plan_time, self._frenet(perception, x)
         )
         th_follow: float | None = None
-        if follows:
+        # (a plan's heading atan(d_dot / s_dot) near standstill is not a motion the car can
+        # make: there the road's heading stays the target, as before)
+        if follows and float(start.s_dot) >= 2.0:
             th_follow = float(
                 frenet_to_cartesian(
                     perception.road.reference,
