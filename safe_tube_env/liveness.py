@@ -22,7 +22,7 @@ Pure numpy; imports no gymnasium.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,9 +148,9 @@ def road_ahead_clear(
 
 
 def stall_runs(
-    times: Sequence[float],
-    speeds: Sequence[float],
-    clear: Sequence[bool],
+    times: ArrayLike,
+    speeds: ArrayLike,
+    clear: ArrayLike,
     dt: float,
     min_duration: float = 1.0,
     crawl_speed: float = CRAWL_SPEED,
@@ -159,11 +159,11 @@ def stall_runs(
 
     Parameters
     ----------
-    times : sequence of float
+    times : array_like, shape (n,)
         Time of each sample, s (uniform spacing ``dt``).
-    speeds : sequence of float
+    speeds : array_like, shape (n,)
         True speed at each sample, m/s.
-    clear : sequence of bool
+    clear : array_like of bool, shape (n,)
         :func:`road_ahead_clear` at each sample.
     dt : float
         Sample spacing, s; a run of ``n`` samples lasts ``n dt``.
@@ -178,9 +178,12 @@ def stall_runs(
         ``t_start`` is the time of the run's first sample minus ``dt``, ``t_end`` that of its
         last (the run covers the steps that ended at those samples).
     """
-    if not (len(times) == len(speeds) == len(clear)):
+    t = np.asarray(times, dtype=float).reshape(-1)
+    v = np.asarray(speeds, dtype=float).reshape(-1)
+    c = np.asarray(clear, dtype=bool).reshape(-1)
+    if not (t.shape == v.shape == c.shape):
         raise ValueError("times, speeds and clear must have the same length")
-    bad = (np.asarray(speeds, dtype=float) < crawl_speed) & np.asarray(clear, dtype=bool)
+    bad = (v < crawl_speed) & c
     out: list[tuple[float, float]] = []
     i, n = 0, len(bad)
     while i < n:
@@ -191,7 +194,7 @@ def stall_runs(
         while j + 1 < n and bad[j + 1]:
             j += 1
         if (j - i + 1) * dt >= min_duration - 1e-9:
-            out.append((float(times[i]) - dt, float(times[j])))
+            out.append((float(t[i]) - dt, float(t[j])))
         i = j + 1
     return out
 

@@ -804,6 +804,16 @@ class SafetyFilter:
         reachable sets of the prediction; the long-term steps hold the envelope of
         :mod:`safe_tube_env.backup_envelope` (perception error, braking leaders) instead of the
         nominal particles. The kept obstacles are remembered for the rest check.
+
+        A car moving the ego's way in another lane beside it (a lateral gap of at least 1 m
+        between the footprints, in the ego's heading frame) gets the envelope in the short term
+        as well, which holds it in its lane: the sound set lets it swerve across the lane
+        marking within 0.5 s, which no backup of a car in its own lane can avoid (a car
+        passing in the next lane at 22 m/s made the braking of a standing ego unverifiable,
+        and the ego stood still on an empty lane; an ego passing the slower car in the curve
+        braked alongside it). Keeping to its lane is the other car's duty (RSS's lateral
+        responsibility); moving into its lane is the ego's, and a backup that enters its lane
+        meets the envelope there. The planner and IRIS keep the sound sets.
         """
         x = perception.ego
         prep = PreparedObstacles.from_obstacles(perception.obstacles)
@@ -814,6 +824,7 @@ class SafetyFilter:
         lat = -np.sin(x[3]) * rel[:, 0] + np.cos(x[3]) * rel[:, 1]
         in_line = np.abs(lat) < 0.5 * perception.ego_width + prep.half_w
         keep = ~(behind & same_way & in_line)
+        beside = same_way & (np.abs(lat) >= 0.5 * perception.ego_width + prep.half_w + 1.0)
         dist = np.hypot(rel[:, 0], rel[:, 1])
         self._backup_obstacles = prep.subset(
             np.flatnonzero(keep & self._can_reach(perception, prep, dist, self._rest_window(x)))
@@ -831,6 +842,14 @@ class SafetyFilter:
         if len(occ_keep) and n_short > 0:
             sub = occ.select(list(occ_keep))
             poly[:n_short] = sub.polygons[1 : n_short + 1]
+            lane_held = np.flatnonzero(beside[occ_rows])
+            if len(lane_held):
+                k = np.arange(n_short)
+                env_short = envelope_polygons(
+                    prep, (k + 1) * occ.dt, (k + 2) * occ.dt, self._envelope
+                )
+                cols = (lane_held[:, None] * m + np.arange(m)[None, :]).reshape(-1)
+                poly[:n_short, cols] = env_short[:, cols]
         if len(occ_keep) and K > n_short:
             k = np.arange(n_short, K)
             # shifted index k covers [(k + 1) dt_p, (k + 2) dt_p] after the perception time
@@ -1328,6 +1347,12 @@ class SafetyFilter:
         mpc, planner, gp = self._lazy()
         timings: dict[str, float] = {}
         x = np.asarray(perception.ego, dtype=float).copy()
+        # a car's speed is never negative (the plant does not reverse): a perceived negative
+        # speed is perception error, and 0 is nearer the truth. Without this the nominal MPC,
+        # whose first state is the perceived one, had no feasible input at a standstill with
+        # v_hat = -0.19 m/s (reaching v >= 0 in one step needs 3.8 m/s² > a_max) and the car
+        # never moved off (intersection seed 0, tests/test_stall.py)
+        x[2] = max(float(x[2]), 0.0)
         invalid = False
         target: FloatArray | None = None
         if u_policy is not None:
