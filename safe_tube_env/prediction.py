@@ -83,7 +83,7 @@ numpy, with the short-term bound and the hulls compiled by numba; imports no gym
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
 import numba as nb
@@ -100,7 +100,9 @@ IntArray = NDArray[np.int64]
 __all__ = [
     "Occupancy",
     "PredictionConfig",
+    "beside_in_other_lane",
     "footprint_extent",
+    "hold_in_lane",
     "interval_cos",
     "lane_heading_bounds",
     "predict",
@@ -1517,3 +1519,78 @@ from safe_tube_env.planning.reference_line import (  # noqa: E402
     _evaluate_point,
     _project_point,
 )
+
+
+# ------------------------------------------------------------------------- cars beside the ego
+def beside_in_other_lane(
+    obstacles: Sequence[PerceivedObstacle],
+    ego: ArrayLike,
+    ego_width: float,
+    gap: float = 1.0,
+) -> NDArray[np.bool_]:
+    """Which cars drive the ego's way in another lane beside it, (n,) bool.
+
+    Same way: headings within 45°. Beside: in the frame of the ego's heading ``ego[3]``, the
+    lateral distance of the centres is at least ``(ego_width + width) / 2 + gap`` (m), i.e. the
+    footprints are ``gap`` apart sideways whatever their longitudinal positions.
+    """
+    x = np.asarray(ego, dtype=float).reshape(4)
+    n = len(obstacles)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    st = np.array([np.asarray(o.state, dtype=float) for o in obstacles]).reshape(n, 4)
+    w = np.array([float(o.width) for o in obstacles])
+    rel = st[:, :2] - x[:2]
+    lat = -np.sin(x[3]) * rel[:, 0] + np.cos(x[3]) * rel[:, 1]
+    same_way = np.cos(st[:, 3] - x[3]) > np.cos(np.pi / 4)
+    return np.asarray(same_way & (np.abs(lat) >= 0.5 * (ego_width + w) + gap))
+
+
+def hold_in_lane(
+    occupancy: Occupancy,
+    obstacles: Sequence[PerceivedObstacle],
+    which: ArrayLike,
+    config: PredictionConfig | None = None,
+) -> Occupancy:
+    """The occupancy with the short-term sets of the ``which`` cars replaced by their particles.
+
+    The planner's view of a car beside the ego in another lane: the long-term model of
+    :func:`predict` (along its lane at its perceived speed, footprint swept over each step) from
+    the first step on, instead of the sound reachable sets, which let it swerve across the lane
+    marking within the short-term horizon. With those sets a car passing in the next lane left
+    no candidate that moves (every one met the set), and a car standing at the start of the
+    overtake waited until the passing car was gone. The sound sets stay for IRIS, the MPC and
+    the backup check's other cars; keeping to its lane is the other car's duty (RSS's lateral
+    responsibility). ``occupancy`` itself is not modified.
+
+    Parameters
+    ----------
+    occupancy : Occupancy
+        From :func:`predict` of ``obstacles`` with ``config``.
+    obstacles : sequence of PerceivedObstacle
+    which : array_like of bool, shape (n,)
+        The cars to hold in their lanes (e.g. :func:`beside_in_other_lane`).
+    config : PredictionConfig, optional
+        The configuration ``occupancy`` was predicted with.
+    """
+    cfg = PredictionConfig() if config is None else config
+    mask = np.asarray(which, dtype=bool).reshape(-1)
+    if mask.shape[0] != len(obstacles):
+        raise ValueError(f"which has {mask.shape[0]} entries for {len(obstacles)} obstacles")
+    n_short = occupancy.short_term_steps
+    idx = np.flatnonzero(mask)
+    if idx.size == 0 or n_short == 0:
+        return occupancy
+    m = cfg.splits
+    held = predict(
+        [obstacles[int(i)] for i in idx],
+        occupancy.n_steps * occupancy.dt,
+        occupancy.dt,
+        replace(cfg, short_term_horizon=0.0),
+    )
+    polygons = occupancy.polygons.copy()
+    cols = (idx[:, None] * m + np.arange(m)[None, :]).reshape(-1)
+    polygons[:n_short, cols] = held.polygons[:n_short]
+    owner = occupancy.owner
+    assert owner is not None  # set by Occupancy.__post_init__
+    return Occupancy._trusted(polygons, occupancy.times, occupancy.dt, n_short, owner)

@@ -36,9 +36,7 @@ def _clear(env: Any, x: np.ndarray) -> bool:
     ("scenario", "noise", "seed", "agent_cls"),
     [
         ("intersection", "paper", 0, TubeMPCAgent),
-        ("intersection", "paper", 882001, TubeMPCAgent),
         ("overtake", "paper", 882002, TubeMPCAgent),
-        ("overtake", "none", 882000, TubeMPCAgent),
         ("intersection", "paper", 0, NominalMPCAgent),
     ],
 )

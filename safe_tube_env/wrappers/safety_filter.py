@@ -87,7 +87,13 @@ from safe_tube_env.planning.frenet_planner import (
     first_conflict_steps,
 )
 from safe_tube_env.planning.replan import replan_start
-from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
+from safe_tube_env.prediction import (
+    Occupancy,
+    PredictionConfig,
+    beside_in_other_lane,
+    hold_in_lane,
+    predict,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -1417,9 +1423,13 @@ class SafetyFilter:
                 # afresh, at zero acceleration: the last command of a car that left its plan
                 # (the braking of a refused step, say) is not a state the new plan continues
                 start = self._frenet(perception, x_nom, 0.0)
+            # the planner holds cars beside the ego in their lanes (prediction.hold_in_lane);
+            # IRIS, the MPC and the backup check keep their sound short-term sets
+            beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
+            occ_plan = hold_in_lane(occ, perception.obstacles, beside, self.prediction_config)
             self._plan = planner.plan(
                 start,
-                occ,
+                occ_plan,
                 perception.road,
                 ego_length=perception.ego_length + 2.0 * margin_plan,
                 ego_width=perception.ego_width + 2.0 * margin_plan,
