@@ -263,6 +263,14 @@ class ShieldConfig:
         short-term set at 0.4 s; braking also stopped the car in the crossing car's path (met
         at 1.6 s), the pass did not meet it, and braking was chosen: the crossing car hit the
         stopping ego (``tests/test_shield_known_failures.py``).
+    hold_beside_in_lane : bool
+        Hold the cars beside the ego in another lane (same way, footprints at least 1 m apart
+        sideways) in their lanes for the planner (their long-term particles from the first
+        step, :func:`~safe_tube_env.prediction.hold_in_lane`) and for the backup check (the
+        envelope from the first step, :meth:`SafetyFilter._backup_occupancy`); IRIS and the
+        MPC keep their sound short-term sets. Off, their sound sets, which cross the lane
+        marking within 0.5 s, left no moving plan and no verified backup while a car passed
+        in the next lane (``docs/maneuvers.md``).
     """
 
     robust: bool = True
@@ -286,6 +294,7 @@ class ShieldConfig:
     accelerating_backups: str = "policy"
     untrackable_continuation: bool = True
     least_bad_continuation: bool = True
+    hold_beside_in_lane: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -831,6 +840,7 @@ class SafetyFilter:
         in_line = np.abs(lat) < 0.5 * perception.ego_width + prep.half_w
         keep = ~(behind & same_way & in_line)
         beside = same_way & (np.abs(lat) >= 0.5 * perception.ego_width + prep.half_w + 1.0)
+        beside &= self.config.hold_beside_in_lane
         dist = np.hypot(rel[:, 0], rel[:, 1])
         self._backup_obstacles = prep.subset(
             np.flatnonzero(keep & self._can_reach(perception, prep, dist, self._rest_window(x)))
@@ -1425,8 +1435,10 @@ class SafetyFilter:
                 start = self._frenet(perception, x_nom, 0.0)
             # the planner holds cars beside the ego in their lanes (prediction.hold_in_lane);
             # IRIS, the MPC and the backup check keep their sound short-term sets
-            beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
-            occ_plan = hold_in_lane(occ, perception.obstacles, beside, self.prediction_config)
+            occ_plan = occ
+            if self.config.hold_beside_in_lane:
+                beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
+                occ_plan = hold_in_lane(occ, perception.obstacles, beside, self.prediction_config)
             self._plan = planner.plan(
                 start,
                 occ_plan,

@@ -1,0 +1,214 @@
+"""Figures of the paper's maneuvers: the curve overtake's speed, the overtake, the crossing.
+
+One episode per scenario (paper noise) with the tube-MPC stack, the nominal MPC and the
+``planner-oracle`` upper bound (:data:`safe_tube_env.evaluation.CONTROLLERS`), each the
+scenario's own duration. Writes, under ``--out`` (default ``benchmarks/results/maneuvers``):
+
+* ``velocity_curve.png``: true speed over time in the curve (the paper: about 15 m/s while
+  passing the 6 m/s car, then up to the 20 m/s reference), with the time the target was passed;
+* ``trajectory_overtake.png``: the ego's true and perceived paths on the straight road with the
+  slow car (red) and the next-lane traffic (grey), positions marked every 2 s;
+* ``distance_intersection.png``: perceived and true distance to the crossing car, with the
+  3.5 m safe distance;
+* ``maneuvers.md``: the numbers behind the figures (date and source fingerprint).
+
+Usage::
+
+    python benchmarks/maneuvers.py --out benchmarks/results/maneuvers
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+
+import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+from safe_tube_env.evaluation import _PlannerOracle, code_fingerprint
+
+LABELS = {"tube": "tube MPC", "nominal": "nominal MPC", "planner-oracle": "planner oracle"}
+COLORS = {"tube": "tab:blue", "nominal": "tab:orange", "planner-oracle": "tab:gray"}
+
+
+def record(scenario: str, controller: str, seed: int, noise: str = "paper") -> dict[str, Any]:
+    """One episode of the scenario's own duration, with every car's true state per step."""
+    env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
+    obs, info = env.reset(seed=seed)
+    base: Any = env.unwrapped
+    if controller == "tube":
+        agent: Any = TubeMPCAgent(env)
+    elif controller == "nominal":
+        agent = NominalMPCAgent(env)
+    elif controller == "planner-oracle":
+        agent = _PlannerOracle(env)
+    else:
+        raise ValueError(f"controller must be one of {tuple(LABELS)}, got {controller!r}")
+    ref = info["perception"].road.reference
+    target = next(i for i, c in enumerate(base._traffic.cars) if c.spec.is_target)
+    out: dict[str, list[Any]] = {
+        k: [] for k in ("t", "true", "perceived", "v", "cars", "d_true", "d_perceived")
+    }
+    pass_time = None
+    collision = False
+    while True:
+        action, _ = agent.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        xt = np.asarray(info["true_state"], dtype=float)
+        p = info["perception"]
+        cars = base._traffic.states()  # evaluation reads the simulator's truth
+        out["t"].append(float(info["time"]))
+        out["true"].append(xt[:2].tolist())
+        out["perceived"].append(np.asarray(p.ego[:2], dtype=float).tolist())
+        out["v"].append(float(xt[2]))
+        out["cars"].append(cars[:, :2].tolist())
+        out["d_true"].append(float(info["target_distance"]))
+        tgt = cars[target, :2]
+        dp = float("inf")
+        if p.obstacles:  # the perceived car nearest the true target
+            near = min(p.obstacles, key=lambda o: float(np.hypot(*(o.state[:2] - tgt))))
+            dp = float(np.hypot(*(near.state[:2] - p.ego[:2])))
+        out["d_perceived"].append(dp)
+        collision |= bool(info["collision"])
+        if pass_time is None:
+            s_e = float(ref.to_frenet(xt[:2])[0])
+            s_t = float(ref.to_frenet(tgt)[0])
+            if s_e > s_t + base.config.ego_length:
+                pass_time = float(info["time"])
+        if term or trunc:
+            break
+    env.close()
+    rec: dict[str, Any] = {k: np.asarray(v, dtype=float) for k, v in out.items()}
+    rec.update(pass_time=pass_time, collision=collision, target=target, seed=seed)
+    return rec
+
+
+def _speed_summary(rec: dict[str, Any]) -> str:
+    t, v = rec["t"], rec["v"]
+    pt = rec["pass_time"]
+    if pt is None:
+        return f"target not passed, mean speed {v.mean():.1f} m/s, final {v[-1]:.1f} m/s"
+    during = v[(t >= pt - 2.0) & (t <= pt)]
+    return (
+        f"passed at {pt:.2f} s at {np.interp(pt, t, v):.1f} m/s (mean {during.mean():.1f} m/s "
+        f"over the 2 s before), final speed {v[-1]:.1f} m/s, max {v.max():.1f} m/s"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the episodes and write the figures and ``maneuvers.md``."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/maneuvers"))
+    ap.add_argument("--curve-seed", type=int, default=882000)
+    ap.add_argument("--overtake-seed", type=int, default=882000)
+    ap.add_argument("--intersection-seed", type=int, default=0)
+    ap.add_argument(
+        "--controllers", nargs="+", default=list(LABELS), choices=list(LABELS), help="rows"
+    )
+    args = ap.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# Maneuvers (paper noise)",
+        "",
+        f"{dt.date.today().isoformat()}, sources {code_fingerprint()}; "
+        "`python benchmarks/maneuvers.py`.",
+        "",
+    ]
+
+    # curve: velocity profile
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    lines += [f"## Curve (seed {args.curve_seed})", ""]
+    for c in args.controllers:
+        rec = record("curve", c, args.curve_seed)
+        ax.plot(rec["t"], rec["v"], color=COLORS[c], label=LABELS[c])
+        if rec["pass_time"] is not None:
+            ax.axvline(rec["pass_time"], color=COLORS[c], ls=":", lw=1)
+        lines.append(f"* {LABELS[c]}: {_speed_summary(rec)}, collision {rec['collision']}")
+    ax.axhline(6.0, color="tab:red", lw=1, ls="--", label="target car (6 m/s)")
+    ax.axhline(20.0, color="k", lw=1, ls="--", label="reference (20 m/s)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("true speed [m/s]")
+    ax.set_title("curve: overtaking the 6 m/s car (dotted: target passed)")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(args.out / "velocity_curve.png", dpi=110)
+    plt.close(fig)
+
+    # overtake: trajectory with the next-lane traffic
+    lines += ["", f"## Overtake (seed {args.overtake_seed})", ""]
+    rec = record("overtake", "tube", args.overtake_seed)
+    lines.append(f"* tube MPC: {_speed_summary(rec)}, collision {rec['collision']}")
+    fig, ax = plt.subplots(figsize=(12, 3.4))
+    cars = rec["cars"]  # (T, n, 2)
+    x_max = float(rec["true"][:, 0].max()) + 30.0
+    for j in range(cars.shape[1]):
+        col = "tab:red" if j == rec["target"] else "0.55"
+        keep = cars[:, j, 0] <= x_max
+        ax.plot(cars[keep, j, 0], cars[keep, j, 1], color=col, lw=1.2)
+    ax.plot(rec["perceived"][:, 0], rec["perceived"][:, 1], color="purple", lw=0.8,
+            label="perceived ego")  # fmt: skip
+    ax.plot(rec["true"][:, 0], rec["true"][:, 1], color="tab:blue", lw=1.6, label="true ego")
+    for k in range(0, len(rec["t"]), 40):  # every 2 s
+        ax.plot(*rec["true"][k], "o", color="tab:blue", ms=4)
+        ax.annotate(f"{rec['t'][k]:.0f}", rec["true"][k], fontsize=7, xytext=(0, -10),
+                    textcoords="offset points", ha="center")  # fmt: skip
+        for j in range(cars.shape[1]):
+            if cars[k, j, 0] <= x_max:
+                col = "tab:red" if j == rec["target"] else "0.55"
+                ax.plot(*cars[k, j], "s", color=col, ms=4)
+    for y in (-2.0, 2.0, 6.0):
+        ax.axhline(y, color="k", lw=0.6, ls="--" if y == 2.0 else "-")
+    ax.plot([], [], color="tab:red", label="slow car (8 m/s)")
+    ax.plot([], [], color="0.55", label="next-lane traffic, parked car")
+    ax.set_ylim(-3.5, 8.0)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("overtake, tube MPC (markers every 2 s, labels in s)")
+    ax.legend(fontsize=7, loc="upper left", ncol=4)
+    fig.tight_layout()
+    fig.savefig(args.out / "trajectory_overtake.png", dpi=110)
+    plt.close(fig)
+
+    # intersection: perceived and true distance to the crossing car
+    lines += ["", f"## Intersection (seed {args.intersection_seed})", ""]
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for c in [c for c in args.controllers if c != "planner-oracle"]:
+        rec = record("intersection", c, args.intersection_seed)
+        ax.plot(rec["t"], rec["d_true"], color=COLORS[c], label=f"{LABELS[c]}: true")
+        ax.plot(rec["t"], rec["d_perceived"], "--", color=COLORS[c],
+                label=f"{LABELS[c]}: perceived")  # fmt: skip
+        lines.append(
+            f"* {LABELS[c]}: min true distance {rec['d_true'].min():.2f} m, "
+            f"{_speed_summary(rec).replace('passed', 'crossed')}, collision {rec['collision']}"
+        )
+    ax.axhline(3.5, color="k", lw=1, ls=":", label="3.5 m safe distance")
+    ax.set_ylim(0.0, 45.0)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("distance to the crossing car [m]")
+    ax.set_title("intersection: perceived and true distance")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out / "distance_intersection.png", dpi=110)
+    plt.close(fig)
+
+    lines.append("")
+    (args.out / "maneuvers.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
