@@ -87,6 +87,14 @@ def test_without_the_least_bad_continuation_the_recorded_collision_returns(
 ) -> None:
     """Control: the replay still meets the crossing car when the last resort always brakes."""
     collided, t = _replay(
-        int(episode["seed"]), episode["actions"], ShieldConfig(least_bad_continuation=False)
+        int(episode["seed"]),
+        episode["actions"],
+        ShieldConfig(  # the recording shield's planner and backups (before docs/maneuvers.md)
+            least_bad_continuation=False,
+            plan_continuity=False,
+            lane_change_backups=False,
+            hold_beside_in_lane=False,
+            nonnegative_speed=False,
+        ),
     )
     assert collided and t == pytest.approx(episode["collision_time_s"])

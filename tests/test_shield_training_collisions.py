@@ -39,6 +39,13 @@ from safe_tube_env.wrappers import ShieldConfig
 from safe_tube_env.wrappers.safety_filter import replace_config
 
 DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
+RECORDED_MANEUVERS = {
+    "plan_continuity": False,
+    "lane_change_backups": False,
+    "hold_beside_in_lane": False,
+    "nonnegative_speed": False,
+}
+"""The planner and backup behaviour of the recording shield (before docs/maneuvers.md)."""
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
 EPISODES = RECORD["episodes"]
 IDS = [f"{e['agent'].split(',')[0].replace(' ', '-')}-{e['training_episode']}" for e in EPISODES]
@@ -84,7 +91,9 @@ def test_the_recording_shield_reproduces_the_recorded_training_collision(
 ) -> None:
     """The recording is replayed exactly with the shield it was recorded with (both
     continuations off)."""
-    collided, t = _replay(episode, untrackable_continuation=False, least_bad_continuation=False)
+    collided, t = _replay(
+        episode, untrackable_continuation=False, least_bad_continuation=False, **RECORDED_MANEUVERS
+    )
     assert collided and t == pytest.approx(episode["collision_time_s"])
 
 
@@ -93,5 +102,5 @@ def test_the_least_bad_continuation_alone_does_not_avoid_the_training_collision(
     episode: dict[str, Any],
 ) -> None:
     """Control: without the untrackable continuation the car still meets the crossing car."""
-    collided, _ = _replay(episode, untrackable_continuation=False)
+    collided, _ = _replay(episode, untrackable_continuation=False, **RECORDED_MANEUVERS)
     assert collided

@@ -271,6 +271,21 @@ class ShieldConfig:
         MPC keep their sound short-term sets. Off, their sound sets, which cross the lane
         marking within 0.5 s, left no moving plan and no verified backup while a car passed
         in the next lane (``docs/maneuvers.md``).
+    plan_continuity : bool
+        Continue the previous Frenet plan while the car follows it
+        (:func:`~safe_tube_env.planning.replan.replan_start`: within 1.5 m, 0.5 m and 1 m/s),
+        and start the nominal at that plan's heading (:meth:`SafetyFilter._nominal_heading_state`)
+        when it moves at 2 m/s or more; a fresh plan starts at zero acceleration. Off, every
+        plan starts from the perceived state at the road's heading and the commanded
+        acceleration: each cycle restarted the lateral quintic from zero lateral speed, and
+        no lane change got under way (``docs/maneuvers.md``).
+    lane_change_backups : bool
+        Also try the backups that brake along the current plan's lane change, toward its target
+        offset (:meth:`SafetyFilter._adopt_backup`). Off, every backup brakes toward the nearest
+        lane centre (or holds its offset below 10 m of stopping distance).
+    nonnegative_speed : bool
+        Clamp the perceived speed at 0 (the plant never reverses). Off, a perceived -0.19 m/s
+        at a standstill left the nominal MPC without a feasible input (``tests/test_stall.py``).
     """
 
     robust: bool = True
@@ -295,6 +310,9 @@ class ShieldConfig:
     untrackable_continuation: bool = True
     least_bad_continuation: bool = True
     hold_beside_in_lane: bool = True
+    plan_continuity: bool = True
+    lane_change_backups: bool = True
+    nonnegative_speed: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -1060,7 +1078,7 @@ class SafetyFilter:
             tries += [(c, self._a_pass) for c in self.config.cruise_times]
         lane_change = self._lane_change_end(perception, sol.xbar[1])
         laterals: list[tuple[float, float] | None] = [None]
-        if lane_change is not None:
+        if lane_change is not None and self.config.lane_change_backups:
             laterals.append(lane_change)
         for lateral, (cruise, accel) in itertools.product(laterals, tries):
             ok, bplan = self._verify_backup(
@@ -1368,7 +1386,8 @@ class SafetyFilter:
         # whose first state is the perceived one, had no feasible input at a standstill with
         # v_hat = -0.19 m/s (reaching v >= 0 in one step needs 3.8 m/s² > a_max) and the car
         # never moved off (intersection seed 0, tests/test_stall.py)
-        x[2] = max(float(x[2]), 0.0)
+        if self.config.nonnegative_speed:
+            x[2] = max(float(x[2]), 0.0)
         invalid = False
         target: FloatArray | None = None
         if u_policy is not None:
@@ -1411,6 +1430,7 @@ class SafetyFilter:
         start, follows = replan_start(
             self._plan, perception.time - self._plan_time, self._frenet(perception, x)
         )
+        follows &= self.config.plan_continuity
         th_follow: float | None = None
         # (a plan's heading atan(d_dot / s_dot) near standstill is not a motion the car can
         # make: there the road's heading stays the target, as before)
@@ -1429,10 +1449,15 @@ class SafetyFilter:
         x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W, th_follow)
         margin_plan = self._margin(None)
         if self._plan is None or self._step % self.config.replan_every == 0:
-            if not follows:
+            if not follows and self.config.plan_continuity:
                 # afresh, at zero acceleration: the last command of a car that left its plan
                 # (the braking of a refused step, say) is not a state the new plan continues
                 start = self._frenet(perception, x_nom, 0.0)
+            elif not follows:  # without continuity: from the commanded acceleration
+                a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
+                if x[2] < 1.0:  # a standing car pressing the brake does not decelerate
+                    a_now = max(a_now, 0.0)
+                start = self._frenet(perception, x_nom, a_now)
             # the planner holds cars beside the ego in their lanes (prediction.hold_in_lane);
             # IRIS, the MPC and the backup check keep their sound short-term sets
             occ_plan = occ
