@@ -12,9 +12,19 @@ scenario's own duration. Writes, under ``--out`` (default ``benchmarks/results/m
   3.5 m safe distance;
 * ``maneuvers.md``: the numbers behind the figures (date and source fingerprint).
 
+With ``--ablation N`` it instead runs the tube-MPC stack with the fixes of
+``docs/maneuvers.md`` off (:data:`BEFORE`) and on (the defaults) on ``N`` seeds per scenario and
+writes ``ablation.md`` (target passed, median time to pass, clear-road stalls, collisions).
+
+With ``--tables DIR [DIR ...]`` it merges the ``episodes.jsonl`` of benchmark runs
+(``benchmarks/nominal_vs_tube.py``) and writes ``results.md``: the tables of
+:func:`safe_tube_env.evaluation.summarize` with the task metrics and the stall scan.
+
 Usage::
 
     python benchmarks/maneuvers.py --out benchmarks/results/maneuvers
+    python benchmarks/maneuvers.py --ablation 3 --noise paper
+    python benchmarks/maneuvers.py --tables benchmarks/results/maneuvers/bench*
 """
 
 from __future__ import annotations
@@ -34,18 +44,37 @@ import numpy as np
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
 from safe_tube_env.evaluation import _PlannerOracle, code_fingerprint
+from safe_tube_env.liveness import CRAWL_SPEED, road_ahead_clear, stall_runs
+from safe_tube_env.wrappers import ShieldConfig
+
+BEFORE = ShieldConfig(
+    plan_continuity=False,
+    lane_change_backups=False,
+    hold_beside_in_lane=False,
+    nonnegative_speed=False,
+)
+"""The filter before the maneuver fixes (every switch of docs/maneuvers.md off)."""
 
 LABELS = {"tube": "tube MPC", "nominal": "nominal MPC", "planner-oracle": "planner oracle"}
 COLORS = {"tube": "tab:blue", "nominal": "tab:orange", "planner-oracle": "tab:gray"}
 
 
-def record(scenario: str, controller: str, seed: int, noise: str = "paper") -> dict[str, Any]:
-    """One episode of the scenario's own duration, with every car's true state per step."""
+def record(
+    scenario: str,
+    controller: str,
+    seed: int,
+    noise: str = "paper",
+    config: ShieldConfig | None = None,
+) -> dict[str, Any]:
+    """One episode of the scenario's own duration, with every car's true state per step.
+
+    ``config`` is the tube MPC's filter configuration (default: the defaults).
+    """
     env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
     obs, info = env.reset(seed=seed)
     base: Any = env.unwrapped
     if controller == "tube":
-        agent: Any = TubeMPCAgent(env)
+        agent: Any = TubeMPCAgent(env, config)
     elif controller == "nominal":
         agent = NominalMPCAgent(env)
     elif controller == "planner-oracle":
@@ -59,6 +88,7 @@ def record(scenario: str, controller: str, seed: int, noise: str = "paper") -> d
     }
     pass_time = None
     collision = False
+    clear: list[bool] = []
     while True:
         action, _ = agent.predict(obs)
         obs, _, term, trunc, info = env.step(action)
@@ -77,7 +107,18 @@ def record(scenario: str, controller: str, seed: int, noise: str = "paper") -> d
             near = min(p.obstacles, key=lambda o: float(np.hypot(*(o.state[:2] - tgt))))
             dp = float(np.hypot(*(near.state[:2] - p.ego[:2])))
         out["d_perceived"].append(dp)
-        collision |= bool(info["collision"])
+        collision |= bool(info["collision"]) or bool(info["offroad"])
+        clear.append(
+            xt[2] >= CRAWL_SPEED
+            or road_ahead_clear(
+                xt,
+                base.config.ego_length,
+                base.config.ego_width,
+                base._traffic.states(),
+                base._traffic.sizes(),
+                ref,
+            )
+        )
         if pass_time is None:
             s_e = float(ref.to_frenet(xt[:2])[0])
             s_t = float(ref.to_frenet(tgt)[0])
@@ -88,7 +129,37 @@ def record(scenario: str, controller: str, seed: int, noise: str = "paper") -> d
     env.close()
     rec: dict[str, Any] = {k: np.asarray(v, dtype=float) for k, v in out.items()}
     rec.update(pass_time=pass_time, collision=collision, target=target, seed=seed)
+    rec["stalls"] = stall_runs(rec["t"], rec["v"], clear, float(base.dt))
     return rec
+
+
+def ablation(out: Path, n_seeds: int, noise: str, seed0: int = 882000) -> str:
+    """Tube MPC before (:data:`BEFORE`) and after the fixes, ``n_seeds`` seeds per scenario."""
+    rows = [
+        f"# Ablation of the maneuver fixes (tube MPC, noise {noise!r})",
+        "",
+        f"{dt.date.today().isoformat()}, sources {code_fingerprint()}; seeds "
+        f"{seed0}..{seed0 + n_seeds - 1}, each scenario's own duration; "
+        f"`python benchmarks/maneuvers.py --ablation {n_seeds} --noise {noise}`.",
+        "",
+        "| scenario | filter | passed | median time to pass s | episodes with a stall | "
+        "collision or off-road |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for scen in ("overtake", "curve", "intersection"):
+        for name, cfg in (("before (switches off)", BEFORE), ("after (defaults)", None)):
+            recs = [record(scen, "tube", seed0 + i, noise, cfg) for i in range(n_seeds)]
+            times = [r["pass_time"] for r in recs if r["pass_time"] is not None]
+            rows.append(
+                f"| {scen} | {name} | {len(times)}/{n_seeds} | "
+                f"{(f'{np.median(times):.1f}' if times else '-')} | "
+                f"{sum(bool(r['stalls']) for r in recs)}/{n_seeds} | "
+                f"{sum(bool(r['collision']) for r in recs)}/{n_seeds} |"
+            )
+            print(rows[-1], flush=True)
+    text = "\n".join(rows) + "\n"
+    (out / f"ablation_{noise}.md").write_text(text)
+    return text
 
 
 def _speed_summary(rec: dict[str, Any]) -> str:
@@ -113,7 +184,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--controllers", nargs="+", default=list(LABELS), choices=list(LABELS), help="rows"
     )
+    ap.add_argument("--ablation", type=int, default=0, help="seeds per scenario (0: figures)")
+    ap.add_argument("--noise", default="paper", help="noise preset of the ablation")
+    ap.add_argument("--tables", nargs="+", type=Path, default=None, help="benchmark run dirs")
     args = ap.parse_args(argv)
+    if args.tables:
+        from safe_tube_env.evaluation import load_records, summarize
+
+        records = [r for d in args.tables for r in load_records(d / "episodes.jsonl")]
+        codes = sorted({str(r["code"]) for r in records})
+        wall = sum(float(r["wall_s"]) for r in records)
+        header = (
+            "# Maneuvers benchmark: task metrics\n\n"
+            f"{dt.date.today().isoformat()}; {len(records)} episodes, each the scenario's own "
+            f"duration, 1 worker, {wall / 60:.0f} min of episode wall time; sources "
+            f"{', '.join(codes)}; runs: {', '.join(d.name for d in args.tables)}.\n\n"
+        )
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "results.md").write_text(header + summarize(records))
+        print(header + summarize(records))
+        return 0
+    if args.ablation > 0:
+        args.out.mkdir(parents=True, exist_ok=True)
+        print(ablation(args.out, args.ablation, args.noise))
+        return 0
     import matplotlib
 
     matplotlib.use("Agg")

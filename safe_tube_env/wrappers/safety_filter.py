@@ -281,8 +281,9 @@ class ShieldConfig:
         no lane change got under way (``docs/maneuvers.md``).
     lane_change_backups : bool
         Also try the backups that brake along the current plan's lane change, toward its target
-        offset (:meth:`SafetyFilter._adopt_backup`). Off, every backup brakes toward the nearest
-        lane centre (or holds its offset below 10 m of stopping distance).
+        offset, for a candidate that tracks the plan (:meth:`SafetyFilter._adopt_backup`; not
+        for a policy's command, which need not follow the plan). Off, every backup brakes
+        toward the nearest lane centre (or holds its offset below 10 m of stopping distance).
     nonnegative_speed : bool
         Clamp the perceived speed at 0 (the plant never reverses). Off, a perceived -0.19 m/s
         at a standstill left the nominal MPC without a feasible input (``tests/test_stall.py``).
@@ -1055,7 +1056,12 @@ class SafetyFilter:
         return ok, plan
 
     def _adopt_backup(
-        self, perception: Perception, sol: MPCSolution, occ_backup: Occupancy, margin: float
+        self,
+        perception: Perception,
+        sol: MPCSolution,
+        occ_backup: Occupancy,
+        margin: float,
+        tracks_plan: bool = True,
     ) -> bool:
         """Verify a backup from the candidate's next state ``sol.xbar[1]``; commit it if found.
 
@@ -1065,7 +1071,9 @@ class SafetyFilter:
         first verified backup becomes the committed one (with its braking start, first-phase
         acceleration and final lane offset).
 
-        When the current Frenet plan changes lanes, the same backups are then tried moving to
+        When the candidate tracks the Frenet plan (``tracks_plan``: the full-stack agents, the
+        plan rescue; not a policy's command, which need not follow the plan's lane change) and
+        the plan changes lanes, the same backups are then tried moving to
         the plan's target offset along the arc length the plan needs for it
         (:meth:`_lane_change_end`) instead of to the nearest lane centre. A backup that brakes
         back into the lane of the car being overtaken cannot be verified once the ego is
@@ -1076,10 +1084,11 @@ class SafetyFilter:
         tries = [(0.0, 0.0), *((c, 0.0) for c in self.config.cruise_times)]
         if self._accel_backups and self._a_pass > 0.0:
             tries += [(c, self._a_pass) for c in self.config.cruise_times]
-        lane_change = self._lane_change_end(perception, sol.xbar[1])
         laterals: list[tuple[float, float] | None] = [None]
-        if lane_change is not None and self.config.lane_change_backups:
-            laterals.append(lane_change)
+        if self.config.lane_change_backups and tracks_plan:
+            lane_change = self._lane_change_end(perception, sol.xbar[1])
+            if lane_change is not None:
+                laterals.append(lane_change)
         for lateral, (cruise, accel) in itertools.product(laterals, tries):
             ok, bplan = self._verify_backup(
                 perception,
@@ -1511,7 +1520,9 @@ class SafetyFilter:
         chosen = sol
         if self.config.backup_check:
             margin = self._margin(sol)
-            ok = sol.status == "ok" and self._adopt_backup(perception, sol, occ_b, margin)
+            ok = sol.status == "ok" and self._adopt_backup(
+                perception, sol, occ_b, margin, tracks_plan=target is None
+            )
             if not ok:
                 chosen, status, reason = self._track_backup(
                     perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol, occ
