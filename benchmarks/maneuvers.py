@@ -20,8 +20,14 @@ With ``--tables DIR [DIR ...]`` it merges the ``episodes.jsonl`` of benchmark ru
 (``benchmarks/nominal_vs_tube.py``) and writes ``results.md``: the tables of
 :func:`safe_tube_env.evaluation.summarize` with the task metrics and the stall scan.
 
+With ``--log SCENARIO SEED`` it prints the tube MPC's decisions per step instead (the
+diagnosis of ``docs/maneuvers.md``): the true Frenet position and speed, the gap to the target,
+the chosen plan's final offset ``d_T`` and speed ``v_T``, the planner's candidates per
+rejection reason, and the filter's status and reason.
+
 Usage::
 
+    python benchmarks/maneuvers.py --log curve 882000 --noise none
     python benchmarks/maneuvers.py --out benchmarks/results/maneuvers
     python benchmarks/maneuvers.py --ablation 3 --noise paper
     python benchmarks/maneuvers.py --tables benchmarks/results/maneuvers/bench*
@@ -133,6 +139,39 @@ def record(
     return rec
 
 
+def log_decisions(scenario: str, seed: int, noise: str, every: int = 10) -> None:
+    """Print the tube MPC's decisions every ``every`` steps and on every step not ``ok``."""
+    env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
+    obs, info = env.reset(seed=seed)
+    base: Any = env.unwrapped
+    agent = TubeMPCAgent(env)
+    ref = info["perception"].road.reference
+    target = next(i for i, c in enumerate(base._traffic.cars) if c.spec.is_target)
+    k = 0
+    while True:
+        action, _ = agent.predict(obs)
+        res = agent.last_result
+        assert res is not None and res.plan is not None
+        obs, _, term, trunc, info = env.step(action)
+        if k % every == 0 or res.status != "ok":
+            xt = info["true_state"]
+            s, d = (float(z) for z in ref.to_frenet(np.asarray(xt[:2])))
+            s_t = float(ref.to_frenet(base._traffic.states()[target, :2])[0])
+            plan = res.plan
+            counts = plan.candidates.counts() if plan.candidates is not None else {}
+            rejected = {n: c for n, c in counts.items() if n != "ok" and c}
+            print(
+                f"t={info['time']:5.2f} s={s:6.1f} d={d:5.2f} v={xt[2]:5.2f} "
+                f"target ahead {s_t - s:6.1f} m | plan d_T={plan.d[-1]:5.2f} "
+                f"v_T={plan.s_dot[-1]:4.1f} ok={counts.get('ok', 0)} rejected={rejected} | "
+                f"{res.status} {res.reason}"
+            )
+        k += 1
+        if term or trunc:
+            break
+    env.close()
+
+
 def ablation(out: Path, n_seeds: int, noise: str, seed0: int = 882000) -> str:
     """Tube MPC before (:data:`BEFORE`) and after the fixes, ``n_seeds`` seeds per scenario."""
     rows = [
@@ -187,7 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation", type=int, default=0, help="seeds per scenario (0: figures)")
     ap.add_argument("--noise", default="paper", help="noise preset of the ablation")
     ap.add_argument("--tables", nargs="+", type=Path, default=None, help="benchmark run dirs")
+    ap.add_argument("--log", nargs=2, metavar=("SCENARIO", "SEED"), default=None)
     args = ap.parse_args(argv)
+    if args.log:
+        log_decisions(args.log[0], int(args.log[1]), args.noise)
+        return 0
     if args.tables:
         from safe_tube_env.evaluation import load_records, summarize
 
