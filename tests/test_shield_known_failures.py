@@ -55,6 +55,18 @@ from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
 
 DATA = Path(__file__).parent / "data" / "shield_known_failures.json"
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
+RECORDED_DESIGN: dict[str, Any] = {
+    "plan_continuity": False,
+    "lane_change_backups": False,
+    "hold_beside_in_lane": False,
+    "nonnegative_speed": False,
+    "plan_consistency": False,
+    "plan_tube_margins": False,
+    "recursive_feasibility": False,
+}
+"""The planner, backup and MPC design of the recording shields (before ``docs/maneuvers.md``
+and ``docs/tube_mpc.md``); each control adds the switches of its own fixes."""
+
 EPISODES = RECORD["episodes"]
 IDS = [
     e["agent"].split(",")[0].replace(" ", "-") + f"-{e['seed']}-{i}" for i, e in enumerate(EPISODES)
@@ -112,5 +124,7 @@ def test_without_its_fixes_the_recorded_collision_returns(
         from safe_tube_env.envs.safe_tube_env import SafeTubeEnv
 
         monkeypatch.setattr(SafeTubeEnv, "_traffic_backend", "highway-env")
-    failure, t = _replay(int(episode["seed"]), episode["actions"], ShieldConfig(**shield))
+    failure, t = _replay(
+        int(episode["seed"]), episode["actions"], ShieldConfig(**{**RECORDED_DESIGN, **shield})
+    )
     assert failure == "collision" and t == pytest.approx(episode["collision_time_s"])

@@ -39,6 +39,17 @@ from safe_tube_env.wrappers import ShieldConfig
 from safe_tube_env.wrappers.safety_filter import replace_config
 
 DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
+RECORDED_MANEUVERS = {
+    "plan_continuity": False,
+    "lane_change_backups": False,
+    "hold_beside_in_lane": False,
+    "nonnegative_speed": False,
+    "plan_consistency": False,
+    "plan_tube_margins": False,
+    "recursive_feasibility": False,
+}
+"""The planner, backup and MPC behaviour of the recording shield (before docs/maneuvers.md and
+docs/tube_mpc.md)."""
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
 EPISODES = RECORD["episodes"]
 IDS = [f"{e['agent'].split(',')[0].replace(' ', '-')}-{e['training_episode']}" for e in EPISODES]
@@ -88,7 +99,9 @@ def test_the_recording_shield_reproduces_the_recorded_training_collision(
 ) -> None:
     """The recording is replayed exactly with the shield it was recorded with (both
     continuations off)."""
-    failure, t = _replay(episode, untrackable_continuation=False, least_bad_continuation=False)
+    failure, t = _replay(
+        episode, untrackable_continuation=False, least_bad_continuation=False, **RECORDED_MANEUVERS
+    )
     assert failure == "collision" and t == pytest.approx(episode["collision_time_s"])
 
 
@@ -97,5 +110,5 @@ def test_the_least_bad_continuation_alone_does_not_avoid_the_training_collision(
     episode: dict[str, Any],
 ) -> None:
     """Control: without the untrackable continuation the car still meets the crossing car."""
-    failure, _ = _replay(episode, untrackable_continuation=False)
+    failure, _ = _replay(episode, untrackable_continuation=False, **RECORDED_MANEUVERS)
     assert failure == "collision"

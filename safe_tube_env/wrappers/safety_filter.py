@@ -79,13 +79,20 @@ from safe_tube_env.geometry.windowed_region import time_windowed_faces
 from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, GPConfig, state_residual
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan, PlannerConfig
-from safe_tube_env.planning.frenet import cartesian_to_frenet
+from safe_tube_env.planning.frenet import cartesian_to_frenet, frenet_to_cartesian
 from safe_tube_env.planning.frenet_planner import (
     COLLISION,
     emergency_stop_plan,
     first_conflict_steps,
 )
-from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
+from safe_tube_env.planning.replan import replan_start
+from safe_tube_env.prediction import (
+    Occupancy,
+    PredictionConfig,
+    beside_in_other_lane,
+    hold_in_lane,
+    predict,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -270,6 +277,30 @@ class ShieldConfig:
         Off, the car brakes at the limit whenever continuing meets the occupancy, also where
         braking stops it in a crossing car's path and the pass would not meet that car
         (``tests/test_shield_known_failures.py`` replays such an episode). Default on.
+    hold_beside_in_lane : bool
+        Hold the cars beside the ego in another lane (same way, footprints at least 1 m apart
+        sideways) in their lanes for the planner (their long-term particles from the first
+        step, :func:`~safe_tube_env.prediction.hold_in_lane`) and for the backup check (the
+        envelope from the first step, :meth:`SafetyFilter._backup_occupancy`); IRIS and the
+        MPC keep their sound short-term sets. Off, their sound sets, which cross the lane
+        marking within 0.5 s, left no moving plan and no verified backup while a car passed
+        in the next lane (``docs/maneuvers.md``).
+    plan_continuity : bool
+        Continue the previous Frenet plan while the car follows it
+        (:func:`~safe_tube_env.planning.replan.replan_start`: within 1.5 m, 0.5 m and 1 m/s),
+        and start the nominal at that plan's heading (:meth:`SafetyFilter._nominal_heading_state`)
+        when it moves at 2 m/s or more; a fresh plan starts at zero acceleration. Off, every
+        plan starts from the perceived state at the road's heading and the commanded
+        acceleration: each cycle restarted the lateral quintic from zero lateral speed, and
+        no lane change got under way (``docs/maneuvers.md``).
+    lane_change_backups : bool
+        Also try the backups that brake along the current plan's lane change, toward its target
+        offset, for a candidate that tracks the plan (:meth:`SafetyFilter._adopt_backup`; not
+        for a policy's command, which need not follow the plan). Off, every backup brakes
+        toward the nearest lane centre (or holds its offset below 10 m of stopping distance).
+    nonnegative_speed : bool
+        Clamp the perceived speed at 0 (the plant never reverses). Off, a perceived -0.19 m/s
+        at a standstill left the nominal MPC without a feasible input (``tests/test_stall.py``).
     """
 
     robust: bool = True
@@ -297,6 +328,10 @@ class ShieldConfig:
     plan_consistency: bool = True
     plan_keep_min: float = 2.0
     plan_tube_margins: bool = True
+    hold_beside_in_lane: bool = True
+    plan_continuity: bool = True
+    lane_change_backups: bool = True
+    nonnegative_speed: bool = True
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -668,6 +703,9 @@ class SafetyFilter:
         self._backup_cruise_accel = 0.0  # acceleration of the committed backup's first phase
         # deceleration the committed backup was planned with (None: the last resort's braking)
         self._backup_a_brake: float | None = None
+        # lateral move of the committed backup: (target offset d, arc length s where it ends),
+        # m; None: braking toward the nearest lane centre (see _adopt_backup)
+        self._backup_lateral: tuple[float, float] | None = None
         self._last_x_ref: FloatArray | None = None
         self._now = 0.0  # perception time of the step being filtered, s
         self._cont: Continuation | None = None  # the last accepted plan-tracking solve
@@ -765,8 +803,16 @@ class SafetyFilter:
         x: FloatArray,
         mpc: TubeMPC | NominalMPC,
         W: DisturbanceBound,
+        heading: float | None = None,
     ) -> tuple[FloatArray, float]:
         """The perceived state with its heading moved toward the road's, inside the tube.
+
+        ``heading`` (rad) replaces the road's heading as the target: the heading of the Frenet
+        plan the car is following, at the current time (:meth:`project`). Mid-lane-change that
+        heading is the road's plus ``atan(d_dot / s_dot)``; moving the nominal start to the
+        road's heading there told the MPC that the car drives parallel to the road, and its
+        feedback ``K (x - xbar)`` steered the true heading back to the road's at every step:
+        the lane change never got under way.
 
         The robust MPC needs ``x - xbar_0 in Z`` and ``|theta_bar_0 - theta_ref_0| <= h``, so
         any start heading ``theta_ref_0`` of the reference with ``theta_ref_0 - theta_hat`` in
@@ -807,8 +853,11 @@ class SafetyFilter:
         if hi < lo:
             return x, c
         ref = perception.road.reference
-        s, _ = ref.to_frenet(x[:2])
-        th_road = float(ref.evaluate(float(s))[2])
+        if heading is None:
+            s, _ = ref.to_frenet(x[:2])
+            th_road = float(ref.evaluate(float(s))[2])
+        else:
+            th_road = float(heading)
         to_road = float(np.angle(np.exp(1j * (th_road - float(x[3])))))
         eps = min(0.005, 0.5 * (hi - lo))
         shift = min(max(to_road, lo + eps), hi - eps)
@@ -915,6 +964,16 @@ class SafetyFilter:
         reachable sets of the prediction; the long-term steps hold the envelope of
         :mod:`safe_tube_env.backup_envelope` (perception error, braking leaders) instead of the
         nominal particles. The kept obstacles are remembered for the rest check.
+
+        A car moving the ego's way in another lane beside it (a lateral gap of at least 1 m
+        between the footprints, in the ego's heading frame) gets the envelope in the short term
+        as well, which holds it in its lane: the sound set lets it swerve across the lane
+        marking within 0.5 s, which no backup of a car in its own lane can avoid (a car
+        passing in the next lane at 22 m/s made the braking of a standing ego unverifiable,
+        and the ego stood still on an empty lane; an ego passing the slower car in the curve
+        braked alongside it). Keeping to its lane is the other car's duty (RSS's lateral
+        responsibility); moving into its lane is the ego's, and a backup that enters its lane
+        meets the envelope there. The planner and IRIS keep the sound sets.
         """
         x = perception.ego
         prep = PreparedObstacles.from_obstacles(perception.obstacles)
@@ -925,6 +984,8 @@ class SafetyFilter:
         lat = -np.sin(x[3]) * rel[:, 0] + np.cos(x[3]) * rel[:, 1]
         in_line = np.abs(lat) < 0.5 * perception.ego_width + prep.half_w
         keep = ~(behind & same_way & in_line)
+        beside = same_way & (np.abs(lat) >= 0.5 * perception.ego_width + prep.half_w + 1.0)
+        beside &= self.config.hold_beside_in_lane
         dist = np.hypot(rel[:, 0], rel[:, 1])
         self._backup_obstacles = prep.subset(
             np.flatnonzero(keep & self._can_reach(perception, prep, dist, self._rest_window(x)))
@@ -942,6 +1003,14 @@ class SafetyFilter:
         if len(occ_keep) and n_short > 0:
             sub = occ.select(list(occ_keep))
             poly[:n_short] = sub.polygons[1 : n_short + 1]
+            lane_held = np.flatnonzero(beside[occ_rows])
+            if len(lane_held):
+                k = np.arange(n_short)
+                env_short = envelope_polygons(
+                    prep, (k + 1) * occ.dt, (k + 2) * occ.dt, self._envelope
+                )
+                cols = (lane_held[:, None] * m + np.arange(m)[None, :]).reshape(-1)
+                poly[:n_short, cols] = env_short[:, cols]
         if len(occ_keep) and K > n_short:
             k = np.arange(n_short, K)
             # shifted index k covers [(k + 1) dt_p, (k + 2) dt_p] after the perception time
@@ -1062,8 +1131,15 @@ class SafetyFilter:
         cruise_time: float = 0.0,
         cruise_accel: float = 0.0,
         a_brake: float | None = None,
+        lateral_end: tuple[float, float] | None = None,
     ) -> tuple[bool, Plan]:
         """Backup in lane from ``x_start``: keep speed for ``cruise_time`` s, then brake.
+
+        ``lateral_end = (d, s)`` moves the backup to the offset ``d`` (m) instead of to the
+        nearest lane centre: the lane a lane-changing plan heads for (:meth:`_adopt_backup`).
+        The move ends at the arc length ``s`` (m) or where the backup stops, whichever comes
+        first: at speed the plan spreads a lane change over 60-80 m, and a backup that stops
+        after 25 m along that path has hardly left the slower car's lane.
 
         With ``cruise_accel > 0`` (m/s²) the first phase accelerates instead of keeping speed.
         ``a_brake`` (m/s², negative) overrides this step's backup deceleration (the
@@ -1079,8 +1155,15 @@ class SafetyFilter:
         v = max(float(x_start[2]), 0.0)
         length = perception.ego_length + 2.0 * margin + v * cfg_p.dt  # swept over one step
         width = perception.ego_width + 2.0 * margin
+        start = self._frenet(perception, x_start)
+        lat_d, lat_len = None, 0.0
+        if lateral_end is not None:
+            lat_d = lateral_end[0]
+            lat_len = self._lateral_length(
+                lateral_end, float(start.s), v, cruise_time, cruise_accel, a_b
+            )
         plan = emergency_stop_plan(
-            self._frenet(perception, x_start),
+            start,
             perception.road,
             cfg_p,
             occupancy=occ_backup,
@@ -1088,6 +1171,8 @@ class SafetyFilter:
             ego_width=width,
             cruise_time=cruise_time,
             cruise_accel=cruise_accel,
+            lateral_target=lat_d,
+            lateral_length=lat_len,
         )
         ok = (
             bool(plan.feasible)
@@ -1097,7 +1182,12 @@ class SafetyFilter:
         return ok, plan
 
     def _adopt_backup(
-        self, perception: Perception, sol: MPCSolution, occ_backup: Occupancy, margin: float
+        self,
+        perception: Perception,
+        sol: MPCSolution,
+        occ_backup: Occupancy,
+        margin: float,
+        tracks_plan: bool = True,
     ) -> bool:
         """Verify a backup from the candidate's next state ``sol.xbar[1]``; commit it if found.
 
@@ -1106,15 +1196,37 @@ class SafetyFilter:
         (``accelerating_backups``), each of ``cruise_times`` accelerating at ``_a_pass``. The
         first verified backup becomes the committed one (with its braking start, first-phase
         acceleration and final lane offset).
+
+        When the candidate tracks the Frenet plan (``tracks_plan``: the full-stack agents, the
+        plan rescue; not a policy's command, which need not follow the plan's lane change) and
+        the plan changes lanes, the same backups are then tried moving to
+        the plan's target offset along the arc length the plan needs for it
+        (:meth:`_lane_change_end`) instead of to the nearest lane centre. A backup that brakes
+        back into the lane of the car being overtaken cannot be verified once the ego is
+        closing in on it at speed, although braking in the lane the plan moves to is clear:
+        without these backups every overtake that starts behind the slower car was refused
+        mid-change and the car fell back to following it.
         """
         tries = [(0.0, 0.0), *((c, 0.0) for c in self.config.cruise_times)]
         if self._accel_backups and self._a_pass > 0.0:
             tries += [(c, self._a_pass) for c in self.config.cruise_times]
-        for cruise, accel in tries:
+        laterals: list[tuple[float, float] | None] = [None]
+        if self.config.lane_change_backups and tracks_plan:
+            lane_change = self._lane_change_end(perception, sol.xbar[1])
+            if lane_change is not None:
+                laterals.append(lane_change)
+        for lateral, (cruise, accel) in itertools.product(laterals, tries):
             ok, bplan = self._verify_backup(
-                perception, sol.xbar[1], occ_backup, margin, cruise_time=cruise, cruise_accel=accel
+                perception,
+                sol.xbar[1],
+                occ_backup,
+                margin,
+                cruise_time=cruise,
+                cruise_accel=accel,
+                lateral_end=lateral,
             )
             if ok:
+                self._backup_lateral = lateral
                 t_b = perception.time + self.dt
                 self._backup = Trajectory(t_b, self.config.planner.dt, bplan.states())
                 self._backup_brake_time = t_b + cruise
@@ -1123,6 +1235,51 @@ class SafetyFilter:
                 self._safe_lane_d = float(bplan.d[-1])
                 return True
         return False
+
+    def _lateral_length(
+        self,
+        lateral_end: tuple[float, float],
+        s0: float,
+        v: float,
+        cruise_time: float,
+        cruise_accel: float,
+        a_brake: float,
+    ) -> float:
+        """Arc length of a backup's lateral move toward ``lateral_end = (d, s)``, m.
+
+        From ``s0`` to ``s`` or to where the backup (speed ``v``, a ``cruise_time`` s phase at
+        ``cruise_accel``, then braking at ``a_brake < 0``) stops, whichever is shorter.
+        """
+        v1 = min(v + cruise_accel * cruise_time, max(v, self.config.planner.v_max))
+        s_stop = 0.5 * (v + v1) * cruise_time + v1 * v1 / (-2.0 * a_brake)
+        return min(lateral_end[1] - s0, s_stop)
+
+    def _lane_change_end(
+        self, perception: Perception, x_start: FloatArray
+    ) -> tuple[float, float] | None:
+        """Where the current plan's lateral move ends, ``(d_T, s_T)`` (m), or ``None``.
+
+        ``d_T`` is the plan's final offset and ``s_T`` its arc length at the candidate's
+        terminal time (when ``d`` reaches ``d_T``). ``None`` when the plan is an emergency plan,
+        or ends within 0.1 m of ``x_start``'s offset, or its move is over by ``x_start`` (the
+        default backups then apply: toward the nearest lane centre, or holding the offset
+        when the stopping distance is under 10 m, which mid-change is straddling two lanes).
+        """
+        plan = self._plan
+        if plan is None or plan.emergency or not plan.feasible:
+            return None
+        ref = perception.road.reference
+        s0, d0 = ref.to_frenet(np.asarray(x_start[:2], dtype=float))
+        d_T = float(plan.d[-1])
+        if abs(d_T - float(d0)) < 0.1:
+            return None
+        T = float(plan.t[-1])
+        if plan.candidates is not None and plan.best_index >= 0:
+            T = float(plan.candidates.terminal_time[plan.best_index])
+        s_T = float(np.interp(T, plan.t, plan.s))
+        if s_T - float(s0) < 1.0:
+            return None
+        return d_T, s_T
 
     def _tail_is_clear(
         self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
@@ -1361,6 +1518,13 @@ class SafetyFilter:
         self._now = float(perception.time)
         self._solved.clear()
         x = np.asarray(perception.ego, dtype=float).copy()
+        # a car's speed is never negative (the plant does not reverse): a perceived negative
+        # speed is perception error, and 0 is nearer the truth. Without this the nominal MPC,
+        # whose first state is the perceived one, had no feasible input at a standstill with
+        # v_hat = -0.19 m/s (reaching v >= 0 in one step needs 3.8 m/s² > a_max) and the car
+        # never moved off (intersection seed 0, tests/test_stall.py)
+        if self.config.nonnegative_speed:
+            x[2] = max(float(x[2]), 0.0)
         invalid = False
         target: FloatArray | None = None
         if u_policy is not None:
@@ -1397,44 +1561,64 @@ class SafetyFilter:
         # 3. Frenet plan (re-planned every replan_every steps, else the previous one, shifted),
         # from the perceived state at the heading the tube's nominal moves along
         t0 = time.perf_counter()
-        x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W)
-        # with a continuation, the plan and the reference start where the last accepted
-        # reference is now (time-consistent replanning, as in Werling et al. 2010): the tube
-        # bounds the perceived state around it, and a reference re-anchored at the perceived
-        # state would follow every drift instead of correcting it (docs/tube_mpc.md)
+        # temporal consistency (Werling et al. 2010): continue the previous plan while the car
+        # follows it (position and speed, planning.replan), and start the nominal at the plan's
+        # heading then; else start afresh from the perceived state, at the road's heading
+        start, follows = replan_start(
+            self._plan, perception.time - self._plan_time, self._frenet(perception, x)
+        )
+        follows &= self.config.plan_continuity
+        th_follow: float | None = None
+        # (a plan's heading atan(d_dot / s_dot) near standstill is not a motion the car can
+        # make: there the road's heading stays the target, as before)
+        if follows and float(start.s_dot) >= 2.0:
+            th_follow = float(
+                frenet_to_cartesian(
+                    perception.road.reference,
+                    start.s,
+                    start.s_dot,
+                    start.s_ddot,
+                    start.d,
+                    start.d_dot,
+                    start.d_ddot,
+                ).theta
+            )
+        x_nom, self._heading_bias = self._nominal_heading_state(perception, x, mpc, W, th_follow)
+        # with a continuation, the MPC's reference starts where the last accepted reference
+        # is now: the tube bounds the perceived state around it, and a reference re-anchored
+        # at the perceived state would follow every drift instead of correcting it
+        # (docs/tube_mpc.md)
         cont_ref = self._continuation_reference(perception) if self._terminal_on(target) else None
         if cont_ref is not None:
             x_nom = cont_ref[0][0].copy()
         margin_plan = self._margin(None)
         plan_length, plan_width = self._plan_footprint(perception, mpc, x, W, margin_plan)
         if self._plan is None or self._step % self.config.replan_every == 0:
-            # the plan starts from the commanded acceleration; a standing car pressing the
-            # brake does not decelerate (a negative start at v = 0 would make every candidate
-            # reverse)
-            a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
-            if cont_ref is not None:
-                a_now = float(cont_ref[1][0, 0])
-            if x[2] < 1.0:
-                a_now = max(a_now, 0.0)
-            start = self._frenet(perception, x_nom, a_now)
-            if cont_ref is not None and self._plan is not None and self._plan.feasible:
-                # re-plan from the previous plan's Frenet state now, with its lateral and
-                # longitudinal rates and accelerations (Werling et al. 2010): restarting from
-                # the state with zero lateral acceleration begins every lateral quintic anew,
-                # and a lane change re-planned every 0.1 s never gets under way
-                m = round((perception.time - self._plan_time) / self.planner_config.dt)
-                if 1 <= m < self._plan.t.shape[0]:
-                    start = self._plan.frenet_state(m)
+            if not follows and self.config.plan_continuity:
+                # afresh, at zero acceleration: the last command of a car that left its plan
+                # (the braking of a refused step, say) is not a state the new plan continues
+                start = self._frenet(perception, x_nom, 0.0)
+            elif not follows:  # without continuity: from the commanded acceleration
+                a_now = 0.0 if self._prev_u is None else float(self._prev_u[0])
+                if x[2] < 1.0:  # a standing car pressing the brake does not decelerate
+                    a_now = max(a_now, 0.0)
+                start = self._frenet(perception, x_nom, a_now)
+            # the planner holds cars beside the ego in their lanes (prediction.hold_in_lane);
+            # IRIS, the MPC and the backup check keep their sound short-term sets
+            occ_plan = occ
+            if self.config.hold_beside_in_lane:
+                beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
+                occ_plan = hold_in_lane(occ, perception.obstacles, beside, self.prediction_config)
             new_plan = planner.plan(
                 start,
-                occ,
+                occ_plan,
                 perception.road,
                 ego_length=plan_length,
                 ego_width=plan_width,
                 reference_speed=perception.reference_speed,
             )
             if new_plan.feasible or not self._previous_plan_clear(
-                perception, occ, plan_length, plan_width
+                perception, occ_plan, plan_length, plan_width
             ):
                 self._plan = new_plan
                 self._plan_time = perception.time
@@ -1512,7 +1696,9 @@ class SafetyFilter:
         chosen = sol
         if self.config.backup_check:
             margin = self._margin(sol)
-            ok = sol.status == "ok" and self._adopt_backup(perception, sol, occ_b, margin)
+            ok = sol.status == "ok" and self._adopt_backup(
+                perception, sol, occ_b, margin, tracks_plan=target is None
+            )
             if not ok:
                 chosen, status, reason = self._track_backup(
                     perception, mpc, x, x_nom, X_c, W, occ_b, margin, sol, occ
@@ -1766,6 +1952,7 @@ class SafetyFilter:
                 cruise_time=cruise,
                 cruise_accel=self._backup_cruise_accel if cruise > 0.0 else 0.0,
                 a_brake=a_ver,
+                lateral_end=self._backup_lateral,
             )
             if verified:
                 self._safe_lane_d = float(rplan.d[-1])
@@ -1827,6 +2014,7 @@ class SafetyFilter:
         self._backup_brake_time = perception.time
         self._backup_cruise_accel = 0.0
         self._backup_a_brake = None
+        self._backup_lateral = None
 
     def _shifted(self, now: float, states: FloatArray) -> Trajectory:
         """A plan of ``states`` (planner steps from ``now``) as a backup starting at ``now + dt``.
@@ -1897,6 +2085,17 @@ class SafetyFilter:
             ego_width=width,
             cruise_time=cruise,
             cruise_accel=self._backup_cruise_accel,
+            lateral_target=None if self._backup_lateral is None else self._backup_lateral[0],
+            lateral_length=0.0
+            if self._backup_lateral is None
+            else self._lateral_length(
+                self._backup_lateral,
+                float(frenet.s),
+                v,
+                cruise,
+                self._backup_cruise_accel,
+                self._a_brake,
+            ),
         )
         why = "braking at the limit would stop in the predicted path"
         if not cont.feasible:
