@@ -19,11 +19,14 @@ __all__ = [
     "SCENARIOS",
     "ActionScale",
     "EnvConfig",
+    "FILE_SCENARIOS",
     "NoiseConfig",
     "resolve_noise",
 ]
 
 SCENARIOS: tuple[str, ...] = ("overtake", "intersection", "curve", "random")
+FILE_SCENARIOS: tuple[str, ...] = ("commonroad",)
+"""Scenarios read from a file (``scenario_file=...``): recorded CommonRoad traffic."""
 
 
 def _check_nonneg(name: str, values: tuple[float, ...]) -> None:

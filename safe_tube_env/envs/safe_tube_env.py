@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -49,7 +50,10 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from safe_tube_env.dynamics import KinematicBicycle
+from safe_tube_env.envs.commonroad_scenario import CommonRoadEpisode, load_commonroad
+from safe_tube_env.envs.commonroad_traffic import GoalStatus, ReplayTraffic, collision_at_fault
 from safe_tube_env.envs.config import (
+    FILE_SCENARIOS,
     SCENARIOS,
     ActionScale,
     EnvConfig,
@@ -194,13 +198,19 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     Parameters
     ----------
-    scenario : {"overtake", "intersection", "curve", "random"}
-        Which scenario family to draw episodes from.
+    scenario : {"overtake", "intersection", "curve", "random", "commonroad"}
+        Which scenario family to draw episodes from; ``"commonroad"`` replays the CommonRoad
+        file ``scenario_file`` (see :mod:`safe_tube_env.envs.commonroad_scenario`).
     noise : str or NoiseConfig
         ``"none"``, ``"paper"``, ``"strong"``, ``"extreme"`` or a custom :class:`NoiseConfig`.
     render_mode : {"rgb_array", "human"} or None
     config : EnvConfig, optional
         Limits, reward weights and the controllers' nominal wheelbase.
+    scenario_file : str or path-like, optional
+        The CommonRoad XML file of ``scenario="commonroad"`` (required there, refused
+        elsewhere). Its ``info`` adds ``goal_reached``, ``goal_reached_in_interval``,
+        ``at_fault`` (on a collision), ``end_of_recording``, ``benchmark_id`` and ``tags``; off
+        road means a footprint corner outside the route's lanelets.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}  # noqa: RUF012 (gym API)
@@ -212,9 +222,17 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         noise: str | NoiseConfig = "paper",
         render_mode: str | None = None,
         config: EnvConfig | None = None,
+        scenario_file: str | os.PathLike[str] | None = None,
     ) -> None:
-        if scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {scenario!r}; valid scenarios: {list(SCENARIOS)}")
+        if scenario not in SCENARIOS + FILE_SCENARIOS:
+            raise ValueError(
+                f"unknown scenario {scenario!r}; valid scenarios: {[*SCENARIOS, *FILE_SCENARIOS]}"
+            )
+        if (scenario in FILE_SCENARIOS) != (scenario_file is not None):
+            raise ValueError(
+                f"scenario_file is required for scenario in {list(FILE_SCENARIOS)} and refused "
+                f"for the others; got scenario={scenario!r}, scenario_file={scenario_file!r}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
@@ -224,6 +242,10 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.config = config if config is not None else EnvConfig()
         self.render_mode = render_mode
         self.model = KinematicBicycle(self.config.wheelbase)
+        self.commonroad: CommonRoadEpisode | None = (
+            None if scenario_file is None else load_commonroad(scenario_file, self.config.v_max)
+        )
+        self._goal: GoalStatus | None = None
         self._plant = KinematicBicycle(
             self._noise.wheelbase if self._noise.wheelbase is not None else self.config.wheelbase
         )
@@ -233,7 +255,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.overlay = Overlay()
         self._renderer: Renderer | None = None
         self._spec: ScenarioSpec | None = None
-        self._traffic: Traffic | None = None
+        self._traffic: Traffic | ReplayTraffic | None = None
         self._x = np.zeros(4)
         self._t = 0.0
         self._steps = 0
@@ -311,8 +333,13 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Start an episode; ``seed`` fixes the scenario draw, the traffic and all noise."""
         super().reset(seed=seed)
-        self._spec = build_scenario(self.scenario, self.np_random)
-        self._traffic = Traffic(self._spec, self.np_random, backend=self._traffic_backend)
+        if self.commonroad is not None:
+            self._spec = self.commonroad.spec
+            self._traffic = ReplayTraffic(self.commonroad, self.config.dt)
+            self._goal = GoalStatus(self.commonroad)
+        else:
+            self._spec = build_scenario(self.scenario, self.np_random)
+            self._traffic = Traffic(self._spec, self.np_random, backend=self._traffic_backend)
         self._x = np.asarray(self._spec.ego_start, dtype=float)
         self._traffic.set_ego(self._x)
         self._t = 0.0
@@ -331,6 +358,8 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._perception = self._perceive(self.np_random.uniform(-1.0, 1.0, n_draw))
         collision, min_gap, _ = self._contacts()
         info = self._info(collision, False, min_gap, {})
+        if self.commonroad is not None:
+            info.update(self._commonroad_info())
         return self._observation(self._perception), info
 
     def step(
@@ -362,6 +391,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             )
         )
         dt = self.config.dt
+        x_prev = self._x
         x = self._plant.step(self._x, u_true, dt)
         x[3] = (x[3] + math.pi) % (2.0 * math.pi) - math.pi
         self._x = x
@@ -373,9 +403,12 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
         self._perception = self._perceive(draws[2:])
         collision, min_gap, offroad = self._contacts()
+        extra: dict[str, Any] = {}
+        if self.commonroad is not None:
+            offroad, extra = self._commonroad_step(x_prev, collision)
         rewards = self._reward(act, collision, offroad)
         reward = float(sum(rewards.values()))
-        terminated = bool(collision or offroad)
+        terminated = bool(collision or offroad or extra.get("goal_reached_in_interval", False))
         s_ego = self._sd[0]
         end_of_road = bool(s_ego > self._spec.ego_road.reference.length - 30.0)
         max_time = self.config.max_time or self._spec.max_time
@@ -383,6 +416,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._last_action = act
         info = self._info(collision, offroad, min_gap, rewards)
         info["end_of_road"] = end_of_road
+        info.update(extra)
         return self._observation(self._perception), reward, terminated, truncated, info
 
     def render(self) -> NDArray[np.uint8] | None:
@@ -416,6 +450,43 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._renderer = None
 
     # --------------------------------------------------------------- internals
+    def _commonroad_info(self) -> dict[str, Any]:
+        assert self.commonroad is not None
+        sc = self.commonroad.scenario
+        return {
+            "benchmark_id": sc.benchmark_id,
+            "tags": sc.tags,
+            "goal_reached": False,
+            "goal_reached_in_interval": False,
+            "end_of_recording": False,
+        }
+
+    def _commonroad_step(self, x_prev: FloatArray, collision: bool) -> tuple[bool, dict[str, Any]]:
+        """Off-road (true lanelet area), goal, fault and end of recording of a CommonRoad step."""
+        assert self.commonroad is not None and self._goal is not None
+        assert isinstance(self._traffic, ReplayTraffic)
+        ep = self.commonroad
+        fp = rectangle_corners(self._x[:2], self._x[3], self.config.ego_length, self.config.ego_width)
+        offroad = not bool(ep.road.is_on_road(fp[None])[0])
+        k = self._traffic.time_step
+        reached, in_interval = self._goal.update(self._x, k)
+        extra = self._commonroad_info()
+        extra["goal_reached"] = reached
+        extra["goal_reached_in_interval"] = in_interval
+        extra["end_of_recording"] = bool(k >= ep.end_step - 1e-9)
+        if collision:
+            extra["at_fault"] = collision_at_fault(
+                ep,
+                self._x,
+                x_prev,
+                self.config.dt,
+                self.config.ego_length,
+                self.config.ego_width,
+                self._traffic.states(),
+                self._traffic.sizes(),
+            )
+        return offroad, extra
+
     def _contacts(self) -> tuple[bool, float, bool]:
         """Exact footprint overlap and gap with every car, and the off-road test (true state).
 

@@ -1,0 +1,1 @@
+"""Road maps from files: the CommonRoad scenario reader (pure standard library + numpy)."""
