@@ -7,9 +7,11 @@ full-throttle (straight wheel) policy, and the two policies unshielded (for cont
 finishes (a rerun skips the episodes already there for the same package sources), and
 ``results.md`` holds the table.
 
-Prediction soundness against real drivers: every 0.1 s the shield's own prediction
-(:func:`safe_tube_env.prediction.predict` with the filter's ``PredictionConfig``) is made from the
-episode's perception; each recorded road user's *true* footprint at every env step of
+Prediction soundness against real drivers: every 0.1 s the prediction
+(:func:`safe_tube_env.prediction.predict`) is made from the episode's perception, with the
+widened traffic model the controllers use here
+(:data:`~safe_tube_env.envs.commonroad_scenario.RECORDED_TRAFFIC_PREDICTION`) and with the
+shield's default model; each recorded road user's *true* footprint at every env step of
 ``[t + (k-1) 0.1, t + k 0.1]`` (k = 1..5) must lie inside one polygon of that road user's step-k
 occupancy (its four corners in one convex polygon: then the whole footprint is). A car-step is
 *checked* when at least one earlier prediction covers it, and *violated* when any does not
@@ -35,6 +37,7 @@ import numpy as np
 
 import safe_tube_env  # noqa: F401  (registers SafeTube-v0)
 from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
+from safe_tube_env.envs.commonroad_scenario import RECORDED_TRAFFIC_PREDICTION
 from safe_tube_env.evaluation import code_fingerprint
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.prediction import PredictionConfig, predict
@@ -134,25 +137,28 @@ def run_episode(path: Path, controller: str, seed: int, noise: str) -> dict[str,
     base_env = gym.make("SafeTube-v0", scenario="commonroad", scenario_file=path, noise=noise)
     env: Any = base_env
     agent: TubeMPCAgent | NominalMPCAgent | None = None
+    cfg = ShieldConfig(prediction=RECORDED_TRAFFIC_PREDICTION)
     if controller.startswith("shield_"):
-        env = TubeMPCShield(base_env)
+        env = TubeMPCShield(base_env, config=cfg)
     elif controller == "tube_agent":
-        agent = TubeMPCAgent(base_env)
+        agent = TubeMPCAgent(base_env, config=cfg)
     elif controller == "nominal_agent":
-        agent = NominalMPCAgent(base_env)
-    base = base_env.unwrapped
-    ref_filter = SafetyFilter(
+        agent = NominalMPCAgent(base_env, config=cfg)
+    base: Any = base_env.unwrapped
+    default_filter = SafetyFilter(
         ShieldConfig(),
         dt=float(base.dt),
         wheelbase=float(base.config.wheelbase),
         u_low=base.action_scale.low,
         u_high=base.action_scale.high,
     )
-    monitor = SoundnessMonitor(base, ref_filter.prediction_config)
+    monitor = SoundnessMonitor(base, RECORDED_TRAFFIC_PREDICTION)
+    monitor_default = SoundnessMonitor(base, default_filter.prediction_config)
     rng = np.random.default_rng(10_000 + seed)
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed)
     monitor.observe(0, info)
+    monitor_default.observe(0, info)
     step = 0
     speeds = []
     interventions = 0
@@ -168,6 +174,7 @@ def run_episode(path: Path, controller: str, seed: int, noise: str) -> dict[str,
         obs, _, term, trunc, info = env.step(action)
         step += 1
         monitor.observe(step, info)
+        monitor_default.observe(step, info)
         speeds.append(float(info["true_state"][2]))
         if "shield" in info:
             interventions += bool(info["shield"]["intervened"])
@@ -199,6 +206,9 @@ def run_episode(path: Path, controller: str, seed: int, noise: str) -> dict[str,
         "pred_checked": monitor.checked,
         "pred_violated": monitor.violated,
         "pred_violations": monitor.violations,
+        "pred_default_checked": monitor_default.checked,
+        "pred_default_violated": monitor_default.violated,
+        "pred_default_violations": monitor_default.violations,
         "interventions": interventions,
         "statuses": statuses,
         "wall_s": round(time.perf_counter() - t0, 2),
@@ -228,8 +238,9 @@ def summarize(records: list[dict[str, Any]]) -> str:
     """Markdown table: one row per scenario file and controller."""
     rows = [
         "| scenario | controller | n | at-fault coll. | other coll. | off-road | goal in interval "
-        "| goal at all | time to goal in interval s | mean speed m/s | pred. violations / checked |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| goal at all | time to goal in interval s | mean speed m/s | pred. violations / checked "
+        "(widened) | (default model) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     files = sorted({r["scenario_file"] for r in records})
     for f in files:
@@ -243,13 +254,16 @@ def summarize(records: list[dict[str, Any]]) -> str:
             ttg = [r["time_to_goal"] for r in rs if r["time_to_goal"] is not None]
             chk = sum(r["pred_checked"] for r in rs)
             vio = sum(r["pred_violated"] for r in rs)
+            chk0 = sum(r["pred_default_checked"] for r in rs)
+            vio0 = sum(r["pred_default_violated"] for r in rs)
             ttg_s = f"{np.mean(ttg):.2f}" if ttg else "-"
             speed = np.mean([r["mean_speed"] for r in rs])
             rows.append(
                 f"| {rs[0]['benchmark_id']} | {c} | {n} | {fault} | {other} "
                 f"| {sum(r['offroad'] for r in rs)} | {sum(r['goal_in_interval'] for r in rs)} "
                 f"| {sum(r['goal_reached'] for r in rs)} | {ttg_s} | {speed:.1f} "
-                f"| {vio} / {chk} ({100.0 * vio / max(chk, 1):.2f} %) |"
+                f"| {vio} / {chk} ({100.0 * vio / max(chk, 1):.2f} %) "
+                f"| {vio0} / {chk0} ({100.0 * vio0 / max(chk0, 1):.2f} %) |"
             )
     return "\n".join(rows)
 
@@ -262,6 +276,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--files", nargs="*", default=None, help="scenario file names (default all)")
     ap.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), choices=CONTROLLERS)
+    ap.add_argument(
+        "--report-only", action="store_true", help="write results.md from the records, run none"
+    )
     args = ap.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -270,9 +287,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     records = [r for r in load_records(path) if r.get("code") == code]
     done = {_key(r) for r in records}
     files = [f for f in scenario_files() if args.files is None or f.name in args.files]
-    t0 = time.perf_counter()
     with path.open("a") as fh:
-        for seed in range(args.seeds):
+        for seed in range(0 if args.report_only else args.seeds):
             for f in files:
                 for c in args.controllers:
                     if (f.name, c, seed, args.noise) in done:
@@ -288,10 +304,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
                         f"pred {rec['pred_violated']}/{rec['pred_checked']} {rec['wall_s']} s",
                         flush=True,
                     )
+    seeds = sorted({int(r["seed"]) for r in records})
+    wall = sum(float(r["wall_s"]) for r in records)
     header = (
         f"# CommonRoad benchmark\n\nDate {datetime.date.today().isoformat()}, code {code}, "
-        f"noise {args.noise}, seeds 0..{args.seeds - 1}, wall {time.perf_counter() - t0:.0f} s "
-        "this run.\n\n"
+        f"noise {args.noise}, {len(seeds)} seeds per file and controller "
+        f"({seeds[0] if seeds else '-'}..{seeds[-1] if seeds else '-'}), "
+        f"{len(records)} episodes, {wall:.0f} s of episode wall time.\n\n"
     )
     (out / "results.md").write_text(header + summarize(records) + "\n")
     print(summarize(records))

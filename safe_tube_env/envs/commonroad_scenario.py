@@ -21,8 +21,11 @@ Reference line (the Frenet frame)
     within a few centimetres of the centre line (the fit error is measured and stored).
 
 Drivable area
-    Truth (the env's off-road test): a footprint corner outside the union of the route lanelets'
-    outlines (:meth:`LaneletRoad.is_on_road`). The controllers see a :class:`LaneletRoad`, whose
+    The route's corridor is the route's and the backbone's lanelets with their same-direction
+    neighbours (the lanes a driver may use on the way), plus an apron of :data:`APRON` m before
+    each corridor lanelet that has no predecessor (the map's start is not a road edge). Truth
+    (the env's off-road test): a footprint corner outside the union of the corridor's outlines
+    (:meth:`LaneletRoad.is_on_road`). The controllers see a :class:`LaneletRoad`, whose
     constant Frenet band ``[d_min, d_max]`` is the widest band around the backbone that lies
     inside that union at every arc length between the ego start and the end of the route (sampled
     every 1 m laterally at 0.05 m): an inner approximation, so a controller that keeps to the band
@@ -37,7 +40,9 @@ Goal
 
 Road users
     :class:`RecordedUser` holds one obstacle's recorded states on the scenario's time grid (see
-    :mod:`safe_tube_env.envs.commonroad_traffic` for the replay).
+    :mod:`safe_tube_env.envs.commonroad_traffic` for the replay) and, per recorded state, the
+    lanelet it is in (:class:`LaneMatcher`), whose fitted centre line is the lane the perception
+    reports for it.
 
 Imports no gymnasium.
 """
@@ -54,9 +59,9 @@ from numpy.typing import NDArray
 
 from safe_tube_env.envs.scenarios import RoadSpec, ScenarioSpec, TrafficCar
 from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.prediction import PredictionConfig
 from safe_tube_env.road.commonroad import (
     Circle,
-    read_scenario,
     DynamicObstacle,
     Lanelet,
     Polygon,
@@ -64,6 +69,7 @@ from safe_tube_env.road.commonroad import (
     Scenario,
     Shape,
     State,
+    read_scenario,
 )
 
 FloatArray = NDArray[np.float64]
@@ -72,7 +78,9 @@ BoolArray = NDArray[np.bool_]
 __all__ = [
     "FIT_STEP",
     "LANE_CHANGE_COST",
+    "RECORDED_TRAFFIC_PREDICTION",
     "CommonRoadEpisode",
+    "LaneMatcher",
     "LaneletRoad",
     "RecordedUser",
     "build_commonroad",
@@ -90,6 +98,21 @@ FIT_LOOKAHEAD = 3.0
 """Pure-pursuit look-ahead distance of the reference fit, m."""
 LANE_CHANGE_COST = 5.0
 """Route cost of a move to a same-direction neighbour lanelet, m."""
+RECORDED_TRAFFIC_PREDICTION = PredictionConfig(
+    state_uncertainty=(0.2, 0.2, 6.2, 0.1),
+    omega_max=1.6,
+)
+"""The prediction's traffic model widened for recorded drivers (``docs/commonroad.md``).
+
+The default model (``PredictionConfig()``: speed known to 0.2 m/s, yaw rate at most 0.5 rad/s,
+acceleration in [-8, 4] m/s²) is violated by the recordings: on the NGSIM Lankershim file 183 of
+12172 checked (road user, step) pairs left the short-term set, 3 / 6185 on the A9 motorway, 2 /
+16914 on US-101 and 1 / 1068 on the tutorial. The causes, measured on the files: the recorded
+``velocity`` differs from the speed of the recorded positions by up to 5.77 m/s (NGSIM's speed
+noise; 1.69 m/s on A9, 1.31 m/s on the tutorial's lane change) and drivers turning at the
+Lankershim intersection reach 1.51 rad/s (US-101 0.99 rad/s). The perceived speed is therefore
+trusted to 0.2 + 6.0 m/s and the yaw rate bounded by 1.6 rad/s; both bounds cover the worst value
+measured in any file, and with them no checked pair of any file leaves its set."""
 _BAND_DS = 1.0
 _BAND_DD = 0.05
 _BAND_REACH = 20.0
@@ -281,6 +304,56 @@ def _backbone(scenario: Scenario, route: tuple[int, ...], ahead: float, behind: 
     return chain
 
 
+class LaneMatcher:
+    """Map lanes of road users: the lanelet under a position and a fitted centre line for it.
+
+    :meth:`lane_at` returns the :class:`ReferenceLine` of the successor chain (one predecessor
+    back, first successors up to 120 m ahead) of the lanelet containing the point whose centre
+    line runs within 45 degrees of the heading (the best aligned), or ``None``. Lines are fitted
+    once per lanelet and reused (the prediction caches per line object).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self._ids = list(scenario.lanelets)
+        polys = [scenario.lanelets[i].polygon for i in self._ids]
+        self._lo = np.array([p.min(axis=0) for p in polys])
+        self._hi = np.array([p.max(axis=0) for p in polys])
+        self._lines: dict[int, ReferenceLine] = {}
+
+    def lanelet_at(self, point: FloatArray, heading: float) -> int | None:
+        """Best-aligned lanelet containing ``point`` (2,), or ``None``."""
+        pt = np.asarray(point, dtype=float)
+        near = np.flatnonzero(np.all((self._lo <= pt + 1e-6) & (self._hi >= pt - 1e-6), axis=1))
+        best: tuple[float, int] | None = None
+        for j in near.tolist():
+            ll = self.scenario.lanelets[self._ids[j]]
+            if not points_in_polygon(pt[None], ll.polygon)[0]:
+                continue
+            err = abs(_wrap(_polyline_heading(ll.center, pt) - heading))
+            if err < math.pi / 4 and (best is None or err < best[0]):
+                best = (err, self._ids[j])
+        return None if best is None else best[1]
+
+    def line(self, lid: int) -> ReferenceLine:
+        """Fitted centre line of the chain through lanelet ``lid``."""
+        if lid not in self._lines:
+            sc = self.scenario
+            chain = [lid]
+            preds = predecessors(sc, lid)
+            if preds:
+                chain.insert(0, preds[0])
+            ahead = 0.0
+            while ahead < 120.0:
+                succ = [x for x in successors(sc, chain[-1]) if x not in chain]
+                if not succ:
+                    break
+                chain.append(succ[0])
+                ahead += _length(sc.lanelets[succ[0]].center)
+            self._lines[lid] = fit_reference_line(_join([sc.lanelets[i].center for i in chain]))[0]
+        return self._lines[lid]
+
+
 def _join(lines: list[FloatArray]) -> FloatArray:
     out = [lines[0]]
     for ln in lines[1:]:
@@ -307,7 +380,7 @@ def _crop(line: FloatArray, point: FloatArray, behind: float, ahead: float) -> F
 def _resample(line: FloatArray, ds: float) -> FloatArray:
     seg = np.hypot(*np.diff(line, axis=0).T)
     s = np.concatenate(([0.0], np.cumsum(seg)))
-    n = max(2, int(math.ceil(s[-1] / ds)) + 1)
+    n = max(2, math.ceil(s[-1] / ds) + 1)
     q = np.linspace(0.0, s[-1], n)
     return np.column_stack((np.interp(q, s, line[:, 0]), np.interp(q, s, line[:, 1])))
 
@@ -344,7 +417,7 @@ def fit_reference_line(
     start = (x, y, th)
     segments: list[Segment] = []
     s_proj = 0.0
-    n = max(1, int(math.ceil(total / step)))
+    n = max(1, math.ceil(total / step))
     for _ in range(n):
         s_t = min(total, s_proj + lookahead)
         tx = float(np.interp(s_t, s_d, dense[:, 0]))
@@ -421,6 +494,7 @@ it)."""
 
 def _entry_apron(ll: Lanelet) -> FloatArray:
     """Quadrilateral extending a lanelet backward by :data:`APRON` m along its first pieces."""
+
     def back(line: FloatArray) -> FloatArray:
         e = line[1] - line[0]
         return np.asarray(line[0] - APRON * e / max(float(np.hypot(*e)), 1e-9), dtype=float)
@@ -470,6 +544,8 @@ class RecordedUser:
     role : {"static", "dynamic"}
     first_step : int
         Time step of its first state.
+    lanelets : tuple of int or None
+        The lanelet it is in at each recorded state (``None``: on none, or across the lanes).
     states : ndarray, shape (m, 4)
         ``[p_x, p_y, v, theta]`` at steps ``first_step .. first_step + m - 1`` (m, m, m/s, rad;
         the midpoints of interval values, theta unwrapped along the trajectory).
@@ -487,6 +563,7 @@ class RecordedUser:
     length: float
     width: float
     offset: FloatArray
+    lanelets: tuple[int | None, ...] = ()
 
     @property
     def last_step(self) -> int:
@@ -514,6 +591,8 @@ class CommonRoadEpisode:
     initial_lanelet : int
     fit_error : float
         Largest distance between the backbone centre line and the fitted reference, m.
+    lanes : LaneMatcher
+        The road users' map lanes.
     """
 
     scenario: Scenario
@@ -525,6 +604,7 @@ class CommonRoadEpisode:
     goal_lanelets: tuple[int, ...]
     initial_lanelet: int
     fit_error: float
+    lanes: LaneMatcher | None = None
 
     @property
     def time_step_size(self) -> float:
@@ -549,7 +629,7 @@ def _shape_box(shapes: tuple[Shape, ...]) -> tuple[float, float, FloatArray]:
     return float(hi[0] - lo[0]), float(hi[1] - lo[1]), 0.5 * (lo + hi)
 
 
-def _recorded_user(ob: DynamicObstacle, path: str) -> RecordedUser:
+def _recorded_user(ob: DynamicObstacle, path: str, matcher: LaneMatcher) -> RecordedUser:
     length, width, offset = _shape_box(ob.shape)
     states = ob.states
     steps = [st.time_step for st in states]
@@ -567,10 +647,8 @@ def _recorded_user(ob: DynamicObstacle, path: str) -> RecordedUser:
         rows[i, 2] = 0.0 if st.velocity is None else st.velocity.mid
         rows[i, 3] = 0.0 if st.orientation is None else st.orientation.mid
     rows[:, 3] = np.unwrap(rows[:, 3])
-    if ob.role == "dynamic" and st.velocity is None:
-        # no recorded speed: the speed of the recorded motion
-        pass
-    return RecordedUser(ob.id, ob.type, ob.role, first, rows, length, width, offset)
+    lanes = tuple(matcher.lanelet_at(r[:2], float(r[3])) for r in rows)
+    return RecordedUser(ob.id, ob.type, ob.role, first, rows, length, width, offset, lanes)
 
 
 def goal_reached(
@@ -647,7 +725,8 @@ def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpiso
         route = find_route(scenario, start, goal_ids)
     else:
         route = (start,)
-    users = tuple(_recorded_user(ob, scenario.path) for ob in scenario.obstacles)
+    matcher = LaneMatcher(scenario)
+    users = tuple(_recorded_user(ob, scenario.path, matcher) for ob in scenario.obstacles)
     last_rec = max((u.last_step for u in users if u.role == "dynamic"), default=0)
     goal_end = goal.time_step.hi if math.isfinite(goal.time_step.hi) else last_rec
     end_step = int(max(last_rec, goal_end))
@@ -689,8 +768,8 @@ def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpiso
         if not merged or o - merged[-1] > 0.5 * lane_width:
             merged.append(o)
     offsets = set(merged)
-    limits = [lls[i].speed_limit for i in chain if lls[i].speed_limit is not None]
-    speed_limit = float(min(limits)) if limits else float(v_max)
+    limits = [float(v) for i in chain if (v := lls[i].speed_limit) is not None]
+    speed_limit = min(limits) if limits else float(v_max)
     road = LaneletRoad(
         ref,
         lane_offsets=tuple(sorted(offsets)),
@@ -733,6 +812,7 @@ def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpiso
         goal_lanelets=tuple(sorted(goal_ids)),
         initial_lanelet=start,
         fit_error=fit_err,
+        lanes=matcher,
     )
 
 

@@ -174,9 +174,17 @@ class ReplayTraffic:
         return self._sizes.copy()
 
     def lane_of(self, i: int) -> ReferenceLine | None:
-        """``None``: recorded road users are not matched to a map lane (the prediction treats
-        them with its lane-free model, the yaw-rate bound ``omega_max``)."""
-        return None
+        """Centre line of the map lane road user ``i`` is in at the last recorded step (the
+        lanelet containing its recorded position, best aligned with its heading, and its
+        successors), ``None`` off the lanes or for a static obstacle."""
+        u = self.users[i]
+        if u.role == "static" or self.episode.lanes is None:
+            return None
+        j = self.n // self.ratio - u.first_step
+        if not 0 <= j < len(u.lanelets):
+            return None
+        lid = u.lanelets[j]
+        return None if lid is None else self.episode.lanes.line(lid)
 
 
 class GoalStatus:

@@ -15,11 +15,11 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "FILE_SCENARIOS",
     "NOISE_PRESETS",
     "SCENARIOS",
     "ActionScale",
     "EnvConfig",
-    "FILE_SCENARIOS",
     "NoiseConfig",
     "resolve_noise",
 ]

@@ -466,7 +466,9 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         assert self.commonroad is not None and self._goal is not None
         assert isinstance(self._traffic, ReplayTraffic)
         ep = self.commonroad
-        fp = rectangle_corners(self._x[:2], self._x[3], self.config.ego_length, self.config.ego_width)
+        fp = rectangle_corners(
+            self._x[:2], self._x[3], self.config.ego_length, self.config.ego_width
+        )
         offroad = not bool(ep.road.is_on_road(fp[None])[0])
         k = self._traffic.time_step
         reached, in_interval = self._goal.update(self._x, k)

@@ -468,9 +468,7 @@ def _refs(ctx: _Ctx, elem: ET.Element, tag: str, where: str) -> tuple[int, ...]:
     )
 
 
-def _neighbour(
-    ctx: _Ctx, elem: ET.Element, tag: str, where: str
-) -> tuple[int | None, bool | None]:
+def _neighbour(ctx: _Ctx, elem: ET.Element, tag: str, where: str) -> tuple[int | None, bool | None]:
     e = elem.find(tag)
     if e is None:
         return None, None
