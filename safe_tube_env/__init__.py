@@ -2,7 +2,9 @@
 
 Importing the package registers the Gymnasium environments ``SafeTube-v0`` (pass
 ``scenario=...``) and the per-scenario ids ``SafeTube-Overtake-v0``,
-``SafeTube-Intersection-v0``, ``SafeTube-Curve-v0`` and ``SafeTube-Random-v0``.
+``SafeTube-Intersection-v0``, ``SafeTube-Curve-v0`` and ``SafeTube-Random-v0``;
+``gymnasium.make("SafeTube-v0", scenario="commonroad", scenario_file=PATH)`` replays a
+CommonRoad scenario file (``docs/commonroad.md``).
 The core math modules (dynamics, geometry, prediction, planning, learning, control) import no
 gymnasium; the registration below is the only reason this file imports it.
 """

@@ -5,6 +5,7 @@
     safe-tube demo [--scenario intersection] [--controller tube] [--noise paper]
                    [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
+    safe-tube bench commonroad [--seeds N] [--noise paper] [--out DIR] [...]
 """
 
 from __future__ import annotations
@@ -75,6 +76,23 @@ def _demo(args: argparse.Namespace) -> int:
     return 1 if collision else 0
 
 
+def _bench_commonroad(argv: list[str]) -> int:
+    """Run ``benchmarks/commonroad.py`` of the source checkout (it reads the scenario files of
+    ``tests/data/commonroad``, which only a checkout has)."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "commonroad.py"
+    if not script.is_file():
+        raise SystemExit(
+            f"safe-tube bench commonroad needs the source checkout: {script} does not exist"
+        )
+    spec = importlib.util.spec_from_file_location("safe_tube_bench_commonroad", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return int(module.main(argv, prog="safe-tube bench commonroad"))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``safe-tube`` console script."""
     from safe_tube_env.envs.config import SCENARIOS
@@ -102,7 +120,14 @@ def main(argv: list[str] | None = None) -> int:
         help="nominal vs tube MPC on the paper's scenarios (options: bench nominal-vs-tube -h)",
         add_help=False,
     )
+    bsub.add_parser(
+        "commonroad",
+        help="the stack and the shield on recorded CommonRoad traffic (bench commonroad -h)",
+        add_help=False,
+    )
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["bench", "commonroad"]:
+        return _bench_commonroad(argv[2:])
     if argv[:2] == ["bench", "nominal-vs-tube"]:
         # the benchmark parses its own options (in order: `--episodes 3` is one option)
         from safe_tube_env.evaluation import main as nvt_main
