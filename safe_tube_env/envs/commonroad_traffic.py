@@ -21,7 +21,8 @@ Fault
     :func:`collision_at_fault`: a collision is the ego's fault unless a recorded vehicle drove
     into an ego that was standing (``v <= STANDING_SPEED``) or braking at the comfort limit or
     harder (true acceleration over the step ``<= -COMFORT_BRAKE``), with its footprint inside one
-    lanelet of the route ("in its lane"), and the other car's speed toward the ego exceeded the
+    lane of the route's corridor (a lanelet with its predecessors and successors: "in its
+    lane"), and the other car's speed toward the ego exceeded the
     ego's speed toward it.
 
 Imports no gymnasium.
@@ -41,6 +42,8 @@ from safe_tube_env.envs.commonroad_scenario import (
     far_position,
     goal_reached,
     points_in_polygon,
+    predecessors,
+    successors,
 )
 from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
 from safe_tube_env.planning.reference_line import ReferenceLine
@@ -265,11 +268,7 @@ def collision_at_fault(
     if not (standing or accel <= -COMFORT_BRAKE + 1e-9):
         return True
     fp = rectangle_corners(ego[:2], ego[3], ego_length, ego_width)
-    in_lane = any(
-        bool(np.all(points_in_polygon(fp, episode.scenario.lanelets[i].polygon, tol=1e-6)))
-        for i in episode.road.lanelets
-    )
-    if not in_lane:
+    if not _in_one_lane(episode, fp):
         return True
     cars = rectangle_corners(states[:, :2], states[:, 3], sizes[:, 0], sizes[:, 1])
     hit = np.flatnonzero(polygons_overlap(fp[None], cars))
@@ -285,5 +284,20 @@ def collision_at_fault(
         other_toward = float(o[2]) * (math.cos(o[3]) * u[0] + math.sin(o[3]) * u[1])
         ego_toward = -float(ego[2]) * (math.cos(ego[3]) * u[0] + math.sin(ego[3]) * u[1])
         if other_toward <= max(ego_toward, 0.0):
+            return True
+    return False
+
+
+def _in_one_lane(episode: CommonRoadEpisode, footprint: FloatArray) -> bool:
+    """Whether every corner of ``footprint`` (4, 2) lies in one lane of the corridor: a corridor
+    lanelet together with its predecessors and successors (a footprint may span the joint of two
+    successive lanelets of its lane, not a lane marking)."""
+    sc = episode.scenario
+    for lid in episode.road.lanelets:
+        lane = [lid, *predecessors(sc, lid), *successors(sc, lid)]
+        inside = np.zeros(len(footprint), dtype=bool)
+        for j in lane:
+            inside |= points_in_polygon(footprint, sc.lanelets[j].polygon, tol=1e-6)
+        if bool(np.all(inside)):
             return True
     return False
