@@ -68,3 +68,19 @@ def test_fault_rule_on_a_rear_end_in_deu_test() -> None:
     ahead = np.array([[49.0, 2.0, 0.0, 0.0]])
     moving = np.array([44.6, 2.0, 3.0, 0.0])
     assert collision_at_fault(ep, moving, moving, 0.05, 5.0, 2.0, ahead, size)
+
+
+def test_fault_rule_counts_a_lanelet_joint_as_in_lane() -> None:
+    # Lanker: lanelet 3630's last centre point is 3650's first (3630 -> 3650 by <successor>);
+    # an ego standing on that joint, along the lane, is in its lane.
+    ep = load_commonroad(DATA / "USA_Lanker-1_1_T-1.xml")
+    lls = ep.scenario.lanelets
+    joint = lls[3630].center[-1]
+    assert np.allclose(joint, lls[3650].center[0])
+    d = lls[3650].center[1] - joint
+    heading = float(np.arctan2(d[1], d[0]))
+    ego = np.array([joint[0], joint[1], 0.0, heading])
+    u = np.array([np.cos(heading), np.sin(heading)])
+    behind = np.array([[*(joint - 4.6 * u), 5.0, heading]])
+    size = np.array([[4.5, 1.8]])
+    assert not collision_at_fault(ep, ego, ego, 0.05, 5.0, 2.0, behind, size)
