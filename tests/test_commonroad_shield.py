@@ -17,7 +17,7 @@ DATA = Path(__file__).parent / "data" / "commonroad"
 THROTTLE = np.array([1.0, 0.0], dtype=np.float32)
 
 
-def _drive(env: gym.Env) -> dict:  # type: ignore[type-arg]
+def _drive(env: gym.Env) -> dict:
     env.reset(seed=0)
     term = trunc = False
     info: dict = {}
