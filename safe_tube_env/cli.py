@@ -9,6 +9,7 @@
 
 ``bench highway-env`` runs ``benchmarks/highway_env_shield.py`` of the source checkout (the
 benchmarks are not installed).
+    safe-tube bench commonroad [--seeds N] [--noise paper] [--out DIR] [...]
 """
 
 from __future__ import annotations
@@ -100,6 +101,23 @@ def _bench_highway_env(argv: list[str]) -> int:
     return int(mod.main(argv, prog="safe-tube bench highway-env"))
 
 
+def _bench_commonroad(argv: list[str]) -> int:
+    """Run ``benchmarks/commonroad.py`` of the source checkout (it reads the scenario files of
+    ``tests/data/commonroad``, which only a checkout has)."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "commonroad.py"
+    if not script.is_file():
+        raise SystemExit(
+            f"safe-tube bench commonroad needs the source checkout: {script} does not exist"
+        )
+    spec = importlib.util.spec_from_file_location("safe_tube_bench_commonroad", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return int(module.main(argv, prog="safe-tube bench commonroad"))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``safe-tube`` console script."""
     from safe_tube_env.envs.config import SCENARIOS
@@ -132,9 +150,16 @@ def main(argv: list[str] | None = None) -> int:
         help="HighwayEnvShield on highway-env's own envs (options: bench highway-env -h)",
         add_help=False,
     )
+    bsub.add_parser(
+        "commonroad",
+        help="the stack and the shield on recorded CommonRoad traffic (bench commonroad -h)",
+        add_help=False,
+    )
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:2] == ["bench", "highway-env"]:
         return _bench_highway_env(argv[2:])
+    if argv[:2] == ["bench", "commonroad"]:
+        return _bench_commonroad(argv[2:])
     if argv[:2] == ["bench", "nominal-vs-tube"]:
         # the benchmark parses its own options (in order: `--episodes 3` is one option)
         from safe_tube_env.evaluation import main as nvt_main

@@ -35,11 +35,14 @@ from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents.sb3 import make_env
+from safe_tube_env.learning import GPConfig
 from safe_tube_env.wrappers import ShieldConfig
-from safe_tube_env.wrappers.safety_filter import replace_config
+from safe_tube_env.wrappers.safety_filter import _GP_DEFAULTS, replace_config
 
 DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
 RECORDED_MANEUVERS = {
+    # the recording shields' GP: conformal level 0.99 per output
+    "gp": GPConfig(**{**_GP_DEFAULTS, "calibration_level": 0.99}),
     "plan_continuity": False,
     "lane_change_backups": False,
     "hold_beside_in_lane": False,

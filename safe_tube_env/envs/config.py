@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "FILE_SCENARIOS",
     "NOISE_PRESETS",
     "SCENARIOS",
     "ActionScale",
@@ -24,6 +25,8 @@ __all__ = [
 ]
 
 SCENARIOS: tuple[str, ...] = ("overtake", "intersection", "curve", "random")
+FILE_SCENARIOS: tuple[str, ...] = ("commonroad",)
+"""Scenarios read from a file (``scenario_file=...``): recorded CommonRoad traffic."""
 
 
 def _check_nonneg(name: str, values: tuple[float, ...]) -> None:
