@@ -6,10 +6,10 @@
                    [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
     safe-tube bench highway-env [--seeds N] [--envs ...] [--policies ...] [--out DIR] [...]
-
-``bench highway-env`` runs ``benchmarks/highway_env_shield.py`` of the source checkout (the
-benchmarks are not installed).
     safe-tube bench commonroad [--seeds N] [--noise paper] [--out DIR] [...]
+
+``bench highway-env`` and ``bench commonroad`` run ``benchmarks/highway_env_shield.py`` and
+``benchmarks/commonroad.py`` of the source checkout (the benchmarks are not installed).
 """
 
 from __future__ import annotations
