@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed-stamp
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[rl,dev]" -c constraints.txt
+	$(PY) -m pip install -q -e ".[rl,dev,dask,ray]" -c constraints.txt
 	touch $(STAMP)
 
 # The main job: a short nominal-vs-tube benchmark (3 scenarios x 3 controllers x 3 seeds),

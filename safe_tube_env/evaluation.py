@@ -22,17 +22,18 @@ import argparse
 import functools
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from safe_tube_env.executors import BackendConfig
 
 SCENARIOS = ("overtake", "intersection", "curve")
 CONTROLLERS = ("nominal", "tube", "tube-oracle")
@@ -59,6 +60,32 @@ def code_fingerprint() -> str:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:12]
+
+
+def provenance() -> str:
+    """``"sources <fingerprint>, measured <UTC date and time>"``: the line results files carry."""
+    import datetime
+
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return f"sources `{code_fingerprint()}`, measured {now}"
+
+
+def pooled_step_times(records: list[dict[str, Any]]) -> np.ndarray | None:
+    """Every per-step loop time (ms) of the records, pooled; None if a record lacks them.
+
+    Records written before the per-step times were kept (no ``step_ms``) cannot be pooled,
+    and a table built from them says so instead of showing a median of per-episode p99s.
+    """
+    if not records or any("step_ms" not in r for r in records):
+        return None
+    return np.asarray([t for r in records for t in r["step_ms"]], dtype=float)
+
+
+def sources_cell(records: list[dict[str, Any]], current: str) -> str:
+    """Table cell naming the sources of ``records``; a group older than ``current`` says so."""
+    codes = sorted({str(r.get("code", "?")) for r in records})
+    names = ", ".join(f"`{c}`" for c in codes)
+    return names if codes == [current] else f"{names} (**older than the sources `{current}`**)"
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -279,6 +306,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "coverage": covered / cov_checked if cov_checked else None,
         "timing_ms": {k: 1e3 * float(np.median(v)) for k, v in timings.items()},
         "timing_p99_ms": 1e3 * float(np.percentile(timings.get("total", [0.0]), 99)),
+        "step_ms": [round(1e3 * t, 4) for t in timings.get("total", [])],  # pooled stats
         "wall_s": wall,
         "code": code_fingerprint(),
     }
@@ -317,7 +345,12 @@ def load_records(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[str, Any]]:
+def run_jobs(
+    jobs: list[dict[str, Any]],
+    path: Path,
+    workers: int,
+    backend: BackendConfig | None = None,
+) -> list[dict[str, Any]]:
     """Run the jobs not yet in ``path`` (in parallel) and append each record as it finishes.
 
     A job is done when ``path`` holds a record with the same scenario, noise, controller, seed
@@ -325,37 +358,29 @@ def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[
     with another step budget runs its own episodes. Records made by other package sources
     (their ``code`` differs from :func:`code_fingerprint`) do not count as done: they are moved
     to ``<path>.stale`` and their jobs rerun, so the file always describes the current code.
+    ``backend`` says where the episodes run (default: ``workers`` local processes); the
+    records do not depend on it (:mod:`safe_tube_env.executors`).
     """
-    from tqdm import tqdm
+    from safe_tube_env.executors import BackendConfig, run_sweep
 
     jobs = [{"max_steps": DEFAULT_MAX_STEPS, **j} for j in jobs]  # the key needs the budget
-    code = code_fingerprint()
-    old = load_records(path)
-    current = [r for r in old if r.get("code") == code]
-    if len(current) < len(old):
-        stale = path.with_name(path.name + ".stale")
-        with stale.open("a") as fh:
-            for r in old:
-                if r.get("code") != code:
-                    fh.write(json.dumps(r) + "\n")
-        path.write_text("".join(json.dumps(r) + "\n" for r in current))
-    done = {_key(r) for r in current}
-    todo = [j for j in jobs if _key(j) not in done]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if todo:
-        ctx = mp.get_context("spawn")
-        # each worker fingerprints the sources it imported, before running any episode
-        with path.open("a") as fh, ctx.Pool(max(1, workers), initializer=code_fingerprint) as pool:
-            it: Iterable[dict[str, Any]] = pool.imap_unordered(run_episode, todo)
-            for rec in tqdm(it, total=len(todo), desc="episodes", unit="ep"):
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-    return load_records(path)
+    cfg = backend if backend is not None else BackendConfig(workers=max(1, workers))
+    # each local worker fingerprints the sources it imported, before running any episode
+    return run_sweep(
+        run_episode, jobs, path, _key, cfg, code_fingerprint(), initializer=code_fingerprint
+    )
 
 
 # ----------------------------------------------------------------------------- reporting
-def summarize(records: list[dict[str, Any]]) -> str:
-    """Markdown tables, one per scenario, one row per noise x controller."""
+def summarize(records: list[dict[str, Any]], current: str | None = None) -> str:
+    """Markdown tables, one per scenario, one row per noise x controller.
+
+    Loop times are pooled over every step of the row's episodes (median, p99, max of the
+    per-step times; ``-`` for records without per-step times). The last column names the
+    sources the row was measured with and flags a row older than ``current`` (default: the
+    fingerprint of the sources now, :func:`code_fingerprint`).
+    """
+    current = code_fingerprint() if current is None else current
     lines = []
     for scen in SCENARIOS:
         rows = [r for r in records if r["scenario"] == scen]
@@ -367,8 +392,8 @@ def summarize(records: list[dict[str, Any]]) -> str:
             "| noise | controller | episodes | collisions | collision rate [95% Wilson] | "
             "off-road | mean min gap m | min gap m | mean speed m/s | time to pass s | "
             "fallback+infeasible steps % | tube containment % | W coverage % | "
-            "loop median ms | loop p99 ms |",
-            "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "loop median ms | loop p99 ms (pooled) | loop max ms | sources |",
+            "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
         ]
         for noise in NOISES:
             for ctrl in CONTROLLERS:
@@ -385,8 +410,14 @@ def summarize(records: list[dict[str, Any]]) -> str:
                 fb = sum(r["fallback_steps"] + r["infeasible_steps"] for r in g)
                 cont = [r["containment"] for r in g if r["containment"] is not None]
                 cov = [r["coverage"] for r in g if r["coverage"] is not None]
-                loop = [r["timing_ms"].get("total", float("nan")) for r in g]
-                p99 = [r["timing_p99_ms"] for r in g]
+                pooled = pooled_step_times(g)
+                if pooled is not None and pooled.size:
+                    loop = (
+                        f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
+                        f"{pooled.max():.2f}"
+                    )
+                else:
+                    loop = "- | - | -"
                 lines.append(
                     f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
                     f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
@@ -395,7 +426,7 @@ def summarize(records: list[dict[str, Any]]) -> str:
                     f"{100 * fb / max(steps, 1):.1f} | "
                     f"{(f'{100 * np.mean(cont):.2f}' if cont else '-')} | "
                     f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | "
-                    f"{np.median(loop):.2f} | {np.median(p99):.2f} |"
+                    f"{loop} | {sources_cell(g, current)} |"
                 )
         lines.append("")
     comp = [r for r in records if r["controller"] != "nominal"]
@@ -571,6 +602,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     )
     ap.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--gif", action="store_true", help="also write one GIF per scenario")
+    from safe_tube_env.executors import add_backend_arguments, backend_from_args
+
+    add_backend_arguments(ap)
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
@@ -589,14 +623,16 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         for i in range(args.episodes)
     ]
     t0 = time.perf_counter()
-    records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers)
+    backend = backend_from_args(args)
+    records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers, backend)
     wanted = {_key(j) for j in jobs}
     records = [r for r in records if _key(r) in wanted]
     table = summarize(records)
     header = (
         f"# Nominal vs tube MPC\n\n{len(records)} episodes, up to {args.max_steps} steps "
         f"(0.05 s) each, seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
-        f"{args.workers} workers, {time.perf_counter() - t0:.0f} s wall.\n\n"
+        f"{args.workers} workers ({backend.backend} backend), "
+        f"{time.perf_counter() - t0:.0f} s wall; {provenance()}.\n\n"
     )
     (args.out / "results.md").write_text(header + table)
     print(header + table)
