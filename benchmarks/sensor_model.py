@@ -7,11 +7,14 @@ to 0.4 rad, a slowly varying bias), so ``nominal_vs_tube.py --noise extreme`` ru
 a sensor model that under-states the error it meets. This script runs, on the same seeds, the tube
 MPC with the default sensor model and with ``sensor_accuracy`` equal to the preset's perception
 bound, and reports per scenario the collisions and off-road episodes (95 % Wilson intervals),
-the minimum gap and the mean speed.
+the minimum gap and the mean speed. Episodes are appended to the resumable
+``<out>/episodes.jsonl`` as they finish; ``--backend dask|ray`` (and ``--address``) run them on
+a cluster (``docs/distributed.md``), with the same records.
 
 Usage::
 
-    python benchmarks/sensor_model.py [--noise extreme] [--episodes 50] [--workers 2]
+    python benchmarks/sensor_model.py [--noise extreme] [--episodes 50] [--workers 2] \
+        [--backend process]
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +30,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
-from safe_tube_env.evaluation import SCENARIOS, code_fingerprint, wilson_interval
+from safe_tube_env.evaluation import SCENARIOS, code_fingerprint, provenance, wilson_interval
+from safe_tube_env.executors import add_backend_arguments, backend_from_args, run_sweep
 
 SENSOR_MODELS = ("paper", "matched")
+
+
+def _key(r: dict[str, Any]) -> tuple[str, str, int, str, int]:
+    """What makes two episodes the same: scenario, noise, seed, sensor model, step budget."""
+    return (r["scenario"], r["noise"], int(r["seed"]), r["sensor"], int(r["max_steps"]))
 
 
 def run(job: dict[str, Any]) -> dict[str, Any]:
@@ -105,7 +113,8 @@ def table(records: list[dict[str, Any]], noise: str) -> list[str]:
     return lines
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the sweep (resuming from ``<out>/episodes.jsonl``) and write the report."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--noise", default="extreme", choices=("paper", "strong", "extreme"))
     ap.add_argument("--episodes", type=int, default=50, help="seeds per scenario")
@@ -113,10 +122,11 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/sensor_model"))
-    args = ap.parse_args()
+    add_backend_arguments(ap)
+    args = ap.parse_args(argv)
     if args.episodes < 1 or args.workers < 1:
         ap.error("--episodes and --workers must be >= 1")
-    from tqdm import tqdm
+    backend = backend_from_args(args)
 
     jobs = [
         {
@@ -131,8 +141,10 @@ def main() -> None:
         for sensor in SENSOR_MODELS
     ]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.workers) as pool:
-        records = list(tqdm(pool.map(run, jobs), total=len(jobs), desc="episodes", unit="ep"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    wanted = {_key(j) for j in jobs}
+    records = run_sweep(run, jobs, args.out / "episodes.jsonl", _key, backend, code_fingerprint())
+    records = sorted((r for r in records if _key(r) in wanted), key=_key)
     wall = time.perf_counter() - t0
     codes = sorted({r["code"] for r in records})
     lines = [
@@ -143,7 +155,8 @@ def main() -> None:
         f"`sensor_accuracy` = the `{args.noise}` preset's perception bound. Seeds "
         f"{args.first_seed}-{args.first_seed + args.episodes - 1} per scenario (those of "
         f"`nominal_vs_tube.py`), at most {args.max_steps} steps; wall {wall / 60:.1f} min on "
-        f"{args.workers} workers; package sources {', '.join(f'`{c}`' for c in codes)}.",
+        f"{args.workers} workers ({backend.backend} backend); package sources "
+        f"{', '.join(f'`{c}`' for c in codes)}; {provenance()}.",
         "",
         *table(records, args.noise),
         "",
@@ -157,7 +170,6 @@ def main() -> None:
         lines.append("")
     text = "\n".join(lines)
     print(text)
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.md").write_text(text)
     (args.out / "episodes.json").write_text(json.dumps(records, indent=1))
 

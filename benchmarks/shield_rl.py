@@ -13,9 +13,18 @@ safe episodes).
 Training and evaluation jobs run in parallel processes (``--workers``); every finished job writes
 a JSON file under ``--out`` and its model under ``--runs``, so a rerun skips what is done.
 
+``--backend dask|ray`` (and ``--address``) run the jobs on a cluster (``docs/distributed.md``).
+With ``--backend ray`` every training run, one per (algorithm, shield mode, seed of ``--seeds``),
+is a Ray Tune trial of one CPU and one torch thread, whose SB3 callback reports the training
+return, cost (collision and off-road steps) and shield interventions to Tune as it learns;
+the evaluations then run as Ray tasks. With several ``--seeds`` each seed's files get a
+``_seed<k>`` suffix.
+
 Usage::
 
     python benchmarks/shield_rl.py                        # full budget (see --help)
+    python benchmarks/shield_rl.py --backend ray --seeds 0 1 2 --ppo-steps 256 --sac-steps 256 \
+        --eval-episodes 2 --out /tmp/srl --runs /tmp/srl_runs --md /tmp/srl.md  # tiny Tune run
     python benchmarks/shield_rl.py --ppo-steps 4096 --sac-steps 2048 --eval-episodes 5 \\
         --out /tmp/srl --runs /tmp/srl_runs --md /tmp/srl.md    # smoke run
     tensorboard --logdir runs/shield_rl/tb
@@ -26,24 +35,27 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing as mp
 import os
 import platform
 import time
 from collections import Counter
-from concurrent.futures import Future, ProcessPoolExecutor, wait
+from concurrent.futures import Executor, Future, wait
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from safe_tube_env.evaluation import code_fingerprint
+from safe_tube_env.evaluation import code_fingerprint, provenance
+from safe_tube_env.executors import add_backend_arguments, backend_from_args, make_executor
 
 ALGOS = ("ppo", "sac")
 
 
-def _tag(algo: str, shielded: bool) -> str:
-    return f"{algo}_{'shielded' if shielded else 'unshielded'}"
+def _tag(algo: str, shielded: bool, seed: int | None = None) -> str:
+    """Run name: ``<algo>_<shielded|unshielded>`` (``_seed<k>`` appended for ``seed``)."""
+    base = f"{algo}_{'shielded' if shielded else 'unshielded'}"
+    return base if seed is None else f"{base}_seed{seed}"
 
 
 def _setup_worker() -> None:
@@ -53,8 +65,11 @@ def _setup_worker() -> None:
 
 
 # ----------------------------------------------------------------------------- jobs
-def train_job(job: dict[str, Any]) -> dict[str, Any]:
-    """Train one agent; save the model and a JSON record; return the record."""
+def train_job(job: dict[str, Any], extra_callbacks: tuple[Any, ...] = ()) -> dict[str, Any]:
+    """Train one agent; save the model and a JSON record; return the record.
+
+    ``extra_callbacks``: further SB3 callbacks (the Tune reporter of :func:`tune_trial`).
+    """
     _setup_worker()
     code = code_fingerprint()
     from safe_tube_env.agents.sb3 import (
@@ -68,7 +83,7 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     from safe_tube_env.wrappers import ShieldConfig
 
     algo, shielded = job["algo"], bool(job["shielded"])
-    tag = _tag(algo, shielded)
+    tag = job.get("tag", _tag(algo, shielded))
     cfg = ShieldConfig(correction_penalty=job["correction_penalty"]) if shielded else None
     venv = make_train_env(
         job["n_envs"],
@@ -82,7 +97,7 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     model = factory(venv, seed=job["seed"], tensorboard_log=job["tb_dir"])
     safety = SafetyCallback()
     bar = TqdmCallback(safety, desc=f"train {tag}")
-    callbacks: list[Any] = [safety, bar]
+    callbacks: list[Any] = [safety, bar, *(cb(safety) for cb in extra_callbacks)]
     learn_from = job["learn_from"]
     if learn_from == "executed":
         callbacks.append(ExecutedActionCallback())
@@ -111,6 +126,139 @@ def train_job(job: dict[str, Any]) -> dict[str, Any]:
     }
     Path(job["record_path"]).write_text(json.dumps(rec, indent=1))
     return rec
+
+
+def _tune_reporter(every: int) -> Any:
+    """SB3 callback factory: report return, cost and interventions to Ray Tune every ``every``
+    env steps (the counts of the run's :class:`~safe_tube_env.agents.sb3.SafetyCallback`)."""
+    from ray import tune
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TuneReport(BaseCallback):
+        def __init__(self, safety: Any) -> None:
+            super().__init__()
+            self.safety = safety
+            self.last = 0
+
+        def _report(self) -> None:
+            c = self.safety.counts
+            buf = self.model.ep_info_buffer
+            ret = float(sum(e["r"] for e in buf) / len(buf)) if buf else math.nan
+            tune.report(
+                {
+                    "timesteps": int(self.num_timesteps),
+                    "ep_return_mean": ret,
+                    "episodes": int(c.episodes),
+                    "cost": float(c.cost),
+                    "collisions": int(c.collisions),
+                    "offroads": int(c.offroads),
+                    "interventions": int(c.interventions),
+                    "intervention_rate": c.interventions / max(c.shielded_steps, 1),
+                }
+            )
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps - self.last >= every:
+                self.last = int(self.num_timesteps)
+                self._report()
+            return True
+
+    return TuneReport
+
+
+def tune_trial(config: dict[str, Any]) -> None:
+    """Ray Tune trainable: one training run (``config["job"]``) reporting as it learns.
+
+    The final report carries the run's JSON record (``"record"``), so the driver gets it even
+    when the trial ran on another node.
+    """
+    from ray import tune
+
+    rec = train_job(config["job"], extra_callbacks=(_tune_reporter(int(config["every"])),))
+    tune.report(
+        {
+            "timesteps": rec["timesteps"],
+            "ep_return_mean": rec["ep_rew_mean_last100"],
+            "cost": float(rec["safety"].get("cost", 0.0)),
+            "interventions": int(rec["safety"].get("interventions", 0)),
+            "record": json.dumps(rec),
+        }
+    )
+
+
+def run_tune(jobs: list[dict[str, Any]], runs: Path, every: int) -> list[dict[str, Any]]:
+    """Run the training jobs as Ray Tune trials (one CPU, one torch thread each).
+
+    Ray must be initialized (``make_executor`` with the ``"ray"`` backend does it).
+    """
+    from ray import tune
+
+    trainable = tune.with_resources(tune_trial, {"cpu": 1})
+    tuner = tune.Tuner(
+        trainable,
+        param_space={"job": tune.grid_search(jobs), "every": every},
+        tune_config=tune.TuneConfig(max_concurrent_trials=0),
+        run_config=tune.RunConfig(
+            name="shield_rl", storage_path=str((runs / "tune").resolve()), verbose=1
+        ),
+    )
+    grid = tuner.fit()
+    out = []
+    for i in range(len(grid)):
+        res = grid[i]
+        if res.error is not None:
+            raise RuntimeError(f"a Tune trial failed: {res.error}")
+        assert res.metrics is not None and res.config is not None
+        rec = json.loads(res.metrics["record"])
+        path = Path(res.config["job"]["record_path"])  # written here too (another node's disk)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(rec, indent=1))
+        out.append(rec)
+    return out
+
+
+def make_train_jobs(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """The training jobs of one seed (``args.seed``), by tag, shielded (slow) runs first."""
+    steps = {"ppo": args.ppo_steps, "sac": args.sac_steps}
+    tb_dir = str(args.runs / "tb")
+    train_jobs: dict[str, dict[str, Any]] = {}
+    for algo in args.algos:
+        for shielded in (True, False):
+            tag = _tag(algo, shielded)
+            train_jobs[tag] = {
+                "algo": algo,
+                "shielded": shielded,
+                "timesteps": steps[algo],
+                "n_envs": args.n_envs,
+                "subproc": args.subproc,
+                "max_episode_steps": args.max_episode_steps,
+                "correction_penalty": args.correction_penalty,
+                # the action the agent learns from (only the shielded PPO has a choice)
+                "learn_from": args.ppo_learn_from if algo == "ppo" and shielded else "agent",
+                "seed": args.seed,
+                "tb_dir": tb_dir,
+                "model_path": str(args.runs / "models" / f"{tag}.zip"),
+                "record_path": str(args.out / f"train_{tag}.json"),
+                "tag": tag,
+            }
+    return train_jobs
+
+
+def finished_train(tj: dict[str, Any], code: str, keep_stale: bool) -> dict[str, Any] | None:
+    """The record of a finished training job (same sources, budget and model), else None."""
+    p = Path(tj["record_path"])
+    if not p.exists():
+        return None
+    rec: dict[str, Any] = json.loads(p.read_text())
+    if rec.get("code") != code and not keep_stale:
+        return None
+    if (
+        rec.get("requested_timesteps") == tj["timesteps"]
+        and rec.get("learn_from", "agent") == tj["learn_from"]
+        and Path(tj["model_path"]).exists()
+    ):
+        return rec
+    return None
 
 
 def eval_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -276,6 +424,8 @@ def report(
             else "; every training and evaluation job ran on the same sources."
         )
     ]
+    if meta.get("provenance"):
+        lines += [f"- Report: {meta['provenance']}; jobs on the `{meta['backend']}` backend."]
     if meta.get("note"):
         lines += [f"- {meta['note']}"]
     lines += [
@@ -524,37 +674,60 @@ def main() -> None:
         action="store_true",
         help="skip replaying the collided shielded evaluation episodes",
     )
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="several training seeds (instead of --seed); each seed's --out, --runs and --md "
+        "get a _seed<k> suffix",
+    )
+    ap.add_argument(
+        "--tune-report-every", type=int, default=512, help="env steps between Tune reports"
+    )
+    add_backend_arguments(ap)
     args = ap.parse_args()
+    backend = backend_from_args(args)
+    seeds = args.seeds if args.seeds else [args.seed]
+    per_seed = []
+    for k in seeds:
+        a = argparse.Namespace(**vars(args))
+        a.seed = k
+        if args.seeds and len(args.seeds) > 1:
+            a.out = args.out.with_name(f"{args.out.name}_seed{k}")
+            a.runs = args.runs.with_name(f"{args.runs.name}_seed{k}")
+            a.md = args.md.with_name(f"{args.md.stem}_seed{k}{args.md.suffix}")
+        per_seed.append(a)
+    code = code_fingerprint()
+    with make_executor(backend) as pool:
+        if backend.backend == "ray":  # every training run is a Tune trial
+            todo = []
+            for a in per_seed:
+                a.out.mkdir(parents=True, exist_ok=True)
+                (a.runs / "models").mkdir(parents=True, exist_ok=True)
+                for tj in make_train_jobs(a).values():
+                    if finished_train(tj, code, a.keep_stale) is None:
+                        for suffix in ("shield", "bare"):  # evaluations of an older model
+                            tag = tj["tag"]
+                            Path(a.out / f"eval_{tag}__{suffix}.json").unlink(missing_ok=True)
+                        todo.append(tj)
+            if todo:
+                run_tune(todo, args.runs, args.tune_report_every)
+        for a in per_seed:
+            run_seed(a, pool, backend.backend)
 
+
+def run_seed(args: argparse.Namespace, pool: Executor, backend_name: str) -> None:
+    """Train (what is not done), evaluate and report one training seed on ``pool``."""
     from safe_tube_env.agents.sb3 import EVAL_SEED_OFFSET
 
     seed_offset = EVAL_SEED_OFFSET if args.eval_seed_offset is None else args.eval_seed_offset
     args.out.mkdir(parents=True, exist_ok=True)
     (args.runs / "models").mkdir(parents=True, exist_ok=True)
-    tb_dir = str(args.runs / "tb")
     load_start = os.getloadavg()[0]
     t_start = time.perf_counter()
-    steps = {"ppo": args.ppo_steps, "sac": args.sac_steps}
 
-    train_jobs: dict[str, dict[str, Any]] = {}
-    for algo in args.algos:
-        for shielded in (True, False):  # shielded (slow) runs first
-            tag = _tag(algo, shielded)
-            train_jobs[tag] = {
-                "algo": algo,
-                "shielded": shielded,
-                "timesteps": steps[algo],
-                "n_envs": args.n_envs,
-                "subproc": args.subproc,
-                "max_episode_steps": args.max_episode_steps,
-                "correction_penalty": args.correction_penalty,
-                # the action the agent learns from (only the shielded PPO has a choice)
-                "learn_from": args.ppo_learn_from if algo == "ppo" and shielded else "agent",
-                "seed": args.seed,
-                "tb_dir": tb_dir,
-                "model_path": str(args.runs / "models" / f"{tag}.zip"),
-                "record_path": str(args.out / f"train_{tag}.json"),
-            }
+    train_jobs = make_train_jobs(args)
 
     def eval_jobs_for(tag: str) -> list[dict[str, Any]]:
         tj = train_jobs[tag]
@@ -619,8 +792,7 @@ def main() -> None:
             )
         return jobs
 
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, args.workers), mp_context=ctx) as pool:
+    with nullcontext(pool):
         pending: dict[Future[dict[str, Any]], tuple[str, str]] = {}
 
         def submit_evals(tag: str) -> None:
@@ -716,6 +888,8 @@ def main() -> None:
         "total_wall_s": run_meta["elapsed_s"],
         "job_wall_s": job_wall,
         "note": args.note,
+        "backend": backend_name,
+        "provenance": provenance(),
         "code": code,
         "job_codes": sorted({r.get("code", "?") for r in (*trains.values(), *evals.values())}),
         "diagnosis": diagnosis,

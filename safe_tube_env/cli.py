@@ -5,6 +5,11 @@
     safe-tube demo [--scenario intersection] [--controller tube] [--noise paper]
                    [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
+                                    [--backend process|dask|ray] [--address ADDR]
+
+``--backend dask`` / ``--backend ray`` run the episodes on a Dask or Ray cluster (a local one of
+``--workers`` processes, or the running cluster at ``--address``), with the same records as the
+default process pool (``docs/distributed.md``).
 """
 
 from __future__ import annotations
@@ -99,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     bsub = b.add_subparsers(dest="bench", required=True)
     bsub.add_parser(
         "nominal-vs-tube",
-        help="nominal vs tube MPC on the paper's scenarios (options: bench nominal-vs-tube -h)",
+        help="nominal vs tube MPC on the paper's scenarios, on local processes, Dask or Ray "
+        "(options: bench nominal-vs-tube -h)",
         add_help=False,
     )
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -176,3 +176,14 @@ def test_bad_backend_settings_name_the_choices() -> None:
     assert cfg == BackendConfig(backend="dask", workers=3)
     with pytest.raises(SystemExit):
         ap.parse_args(["--backend", "spark"])
+
+
+def test_cli_bench_refuses_an_unknown_backend_naming_the_choices(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from safe_tube_env.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "nominal-vs-tube", "--backend", "spark", "--no-figures"])
+    err = capsys.readouterr().err
+    assert "--backend" in err and "'process', 'dask', 'ray'" in err

@@ -48,12 +48,29 @@ SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "clarabel")
 
 DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "daqp": {},
-    # Dense backend, cold start: proxsuite's warm start falsely reports primal infeasibility on
-    # about 1 % of feasible MPC QPs here, so no initvals are ever passed to it.
-    # The iteration bound limits how long an infeasible QP can stall the loop (with proxsuite's
-    # default max_iter = 10^4 it took minutes on infeasible shield QPs, ~20 s with 10^3: its
-    # inner iterations are not bounded through qpsolvers); DAQP detects infeasibility at once.
-    "proxqp": {"backend": "dense", "eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 1000},
+    # proxsuite's dense ProxQP, called directly (:func:`_solve_proxqp`), cold start, box
+    # constraints native. Settings chosen on the recorded shield QPs of tests/data/shield_qps.npz
+    # (docs/distributed.md, "proxsuite"): with the former settings (through qpsolvers: box rows
+    # stacked into C, eps_abs 1e-9, eps_rel 0, max_iter 1000) it reported 122 of 1107
+    # DAQP-solved QPs primal infeasible and stopped 2 others up to 1.6e-4 away in the applied
+    # input. Three causes, three settings: (1) the infeasibility test fires on these
+    # ill-conditioned QPs (eigenvalues of P down to 1e-5) long before convergence:
+    # eps_primal_inf 1e-16 (proxsuite's default 1e-4); (2) a point with small primal and dual
+    # residuals can still be far from optimal (a QP "solved" 8.8e-3 away in u):
+    # check_duality_gap with eps_duality_gap_abs 1e-7; (3) eps_abs 1e-7 with eps_rel 0 keeps
+    # the applied input within 1e-6 of DAQP's (measured 6.4e-7). Warm starts falsely report
+    # infeasibility (about 1 % of feasible MPC QPs), so no initial guess is ever passed.
+    # max_iter bounds how long an infeasible QP (not flagged early any more) stalls the loop.
+    "proxqp": {
+        "eps_abs": 1e-7,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "eps_duality_gap_abs": 1e-7,
+        "eps_duality_gap_rel": 0.0,
+        "eps_primal_inf": 1e-16,
+        "max_iter": 1000,
+        "compute_preconditioner": True,
+    },
     # OSQP is first order: tight tolerances plus polishing to agree with the active-set solvers.
     "osqp": {
         "eps_abs": 1e-8,
@@ -198,7 +215,12 @@ def solve_qp(
         P = scipy.sparse.csc_matrix(ws.P)
         G = scipy.sparse.csc_matrix(G) if G is not None else None
     try:
-        x = qpsolvers.solve_qp(P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+        if solver == "proxqp":
+            x = _solve_proxqp(ws, kwargs)
+        else:
+            x = qpsolvers.solve_qp(P, ws.q, G, h, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs)
+    except ValueError:  # a bad option is the caller's error, not a failed solve
+        raise
     except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
         x = None
     solve_s = time.perf_counter() - t0
@@ -208,3 +230,45 @@ def solve_qp(
     if ws.n_ineq > 0:
         viol = max(viol, float(np.max(ws.G @ x - ws.h, initial=0.0)))
     return QPResult(np.asarray(x, dtype=float), viol <= tol, solve_s, viol)
+
+
+def _solve_proxqp(ws: QPWorkspace, options: dict[str, Any]) -> FloatArray | None:
+    """Solve ``ws`` with proxsuite's dense ProxQP, cold start, native box constraints.
+
+    Parameters
+    ----------
+    ws : QPWorkspace
+        The assembled problem; ``G z <= h`` becomes ``-1e20 <= G z <= h``.
+    options : dict
+        ProxQP settings (attributes of ``proxsuite.proxqp.Settings``), plus
+        ``compute_preconditioner`` (bool) for ``init``.
+
+    Returns
+    -------
+    ndarray, shape (n_var,) or None
+        The minimizer when ProxQP reports it solved, else None.
+
+    Raises
+    ------
+    ValueError
+        On an option that is not a ProxQP setting (naming the valid ones).
+    """
+    import proxsuite
+
+    opts = dict(options)
+    precondition = bool(opts.pop("compute_preconditioner", True))
+    opts.pop("backend", None)  # qpsolvers' backend choice: this path is always dense
+    qp = proxsuite.proxqp.dense.QP(ws.n_var, 0, ws.n_ineq, True)
+    valid = sorted(a for a in dir(qp.settings) if not a.startswith("_"))
+    for key, val in opts.items():
+        if key not in valid:
+            raise ValueError(f"unknown proxqp option {key!r}; valid: {valid}")
+        setattr(qp.settings, key, val)
+    G = ws.G if ws.n_ineq > 0 else None
+    h = ws.h if ws.n_ineq > 0 else None
+    lo = np.full(ws.n_ineq, -1e20) if ws.n_ineq > 0 else None
+    qp.init(ws.P, ws.q, None, None, G, lo, h, ws.lb, ws.ub, compute_preconditioner=precondition)
+    qp.solve()
+    if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+        return None
+    return np.asarray(qp.results.x, dtype=float).copy()
