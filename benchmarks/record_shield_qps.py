@@ -66,7 +66,7 @@ def record(steps: int, seeds: int) -> list[dict[str, np.ndarray]]:
         )
         return sol
 
-    mpc_mod._LTVMPC._extract = extract  # type: ignore[method-assign]
+    mpc_mod._LTVMPC._extract = extract  # type: ignore[method-assign,assignment]
     try:
         for scen in ("overtake", "intersection", "curve"):
             for seed in range(seeds):

@@ -11,9 +11,13 @@ the applied input with DAQP's. Last, the step time with the plan rescue on and o
 time-windowed faces (``ShieldConfig.iris_windows``), the two runs of each scenario and seed
 back to back in this run.
 
+All component statistics are pooled over every step of the run (median, p99 and max of the
+per-step times). In the same run, the step time of ``highway-fast-v0`` with continuous actions
+(random actions, seeded) is measured, and the shield's median step is reported as a share of it.
+
 Usage::
 
-    python benchmarks/shield_timing.py [--steps 300] [--seeds 2]
+    python benchmarks/shield_timing.py [--steps 300] [--seeds 2] [--highway-steps 300]
 """
 
 from __future__ import annotations
@@ -91,10 +95,12 @@ def config_cost(
         "",
         f"{len(a0)} / {len(a1)} steps{note}.",
         "",
-        f"| {name} | median ms | p99 ms | mean ms |",
-        "|---|---:|---:|---:|",
-        f"| {values[0]!r} | {np.median(a0):.3f} | {np.percentile(a0, 99):.3f} | {a0.mean():.3f} |",
-        f"| {values[1]!r} | {np.median(a1):.3f} | {np.percentile(a1, 99):.3f} | {a1.mean():.3f} |",
+        f"| {name} | median ms | p99 ms (pooled) | max ms | mean ms |",
+        "|---|---:|---:|---:|---:|",
+        f"| {values[0]!r} | {np.median(a0):.3f} | {np.percentile(a0, 99):.3f} | {a0.max():.3f} "
+        f"| {a0.mean():.3f} |",
+        f"| {values[1]!r} | {np.median(a1):.3f} | {np.percentile(a1, 99):.3f} | {a1.max():.3f} "
+        f"| {a1.mean():.3f} |",
         "",
         f"Ratio {values[1]!r} / {values[0]!r}: median {np.median(a1) / np.median(a0):.3f}, "
         f"p99 {np.percentile(a1, 99) / np.percentile(a0, 99):.3f}, "
@@ -103,12 +109,33 @@ def config_cost(
     ]
 
 
+def highway_fast_step_ms(steps: int, seed: int = 0) -> np.ndarray:
+    """Per-step wall time (ms) of ``highway-fast-v0`` with continuous actions, random actions."""
+    import highway_env  # noqa: F401  (registers the highway envs)
+
+    env = gym.make("highway-fast-v0", config={"action": {"type": "ContinuousAction"}})
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = []
+    for _ in range(steps):
+        a = env.action_space.sample()
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(a)
+        out.append(1e3 * (time.perf_counter() - t0))
+        if term or trunc:
+            env.reset()
+    env.close()
+    return np.asarray(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--highway-steps", type=int, default=300, help="highway-fast-v0 steps")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/shield_timing.md"))
     args = ap.parse_args()
+    from safe_tube_env.evaluation import provenance
 
     problems: list[tuple[Any, ...]] = []
     orig = sf.SafetyFilter._solve
@@ -134,25 +161,37 @@ def main() -> None:
                 if term or trunc:
                     break
     sf.SafetyFilter._solve = orig  # type: ignore[method-assign]
+    hw = highway_fast_step_ms(args.highway_steps)
 
     lines = [
         "# Shield step timing (tube MPC, GP-learned W, paper noise)",
         "",
         f"{len(times['total'])} shield steps over overtake/intersection/curve "
         f"x {args.seeds} seeds; "
-        f"statuses {statuses}. OPENBLAS_NUM_THREADS=1, 2-core machine (other jobs may run).",
+        f"statuses {statuses}. OPENBLAS_NUM_THREADS=1, 2-core machine (other jobs may run). "
+        f"{provenance()}.",
         "",
-        "| component | median ms | p99 ms | mean ms |",
-        "|---|---:|---:|---:|",
+        "Statistics pooled over all steps (not per episode).",
+        "",
+        "| component | median ms | p99 ms (pooled) | max ms | mean ms |",
+        "|---|---:|---:|---:|---:|",
     ]
     for c in COMPONENTS:
         v = np.asarray(times[c])
-        lines.append(f"| {c} | {np.median(v):.3f} | {np.percentile(v, 99):.3f} | {v.mean():.3f} |")
+        lines.append(
+            f"| {c} | {np.median(v):.3f} | {np.percentile(v, 99):.3f} | {v.max():.3f} "
+            f"| {v.mean():.3f} |"
+        )
     tot = np.asarray(times["total"])
     lines += [
+        f"| highway-fast-v0 step (continuous actions, random, {len(hw)} steps) "
+        f"| {np.median(hw):.3f} | {np.percentile(hw, 99):.3f} | {hw.max():.3f} "
+        f"| {hw.mean():.3f} |",
         "",
-        f"Goal: total median <= 2 ms and p99 <= 5 ms. Measured: median {np.median(tot):.2f} ms, "
-        f"p99 {np.percentile(tot, 99):.2f} ms.",
+        f"Goal: total median <= 2 ms, p99 <= 5 ms pooled, and <= 0.065 of a highway-fast-v0 "
+        f"step. Measured: median {np.median(tot):.2f} ms, p99 {np.percentile(tot, 99):.2f} ms, "
+        f"max {tot.max():.2f} ms; shield median / highway-fast-v0 median step = "
+        f"{np.median(tot) / np.median(hw):.3f} ({np.median(hw):.2f} ms).",
         "",
     ]
 

@@ -412,11 +412,20 @@ def make_executor(
             log_to_driver=True,
         )
     else:
-        ray.init(
-            num_cpus=config.workers,
-            include_dashboard=False,
-            runtime_env={"env_vars": env_vars},
-        )
+        for attempt in range(2):
+            try:
+                ray.init(
+                    num_cpus=config.workers,
+                    include_dashboard=False,
+                    runtime_env={"env_vars": env_vars},
+                )
+                break
+            except Exception as exc:
+                # Ray waits a fixed 30 s for its local raylet; on a loaded machine it can
+                # take longer: start over once
+                if attempt or "timed out during startup" not in str(exc):
+                    raise
+                ray.shutdown()
     ex = _ResubmittingExecutor(
         lambda: RayExecutor(config.max_retries),
         _lost_worker_errors("ray"),
