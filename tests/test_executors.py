@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import psutil
 import pytest
 
@@ -187,3 +188,54 @@ def test_cli_bench_refuses_an_unknown_backend_naming_the_choices(
         main(["bench", "nominal-vs-tube", "--backend", "spark", "--no-figures"])
     err = capsys.readouterr().err
     assert "--backend" in err and "'process', 'dask', 'ray'" in err
+
+
+def _record(seed: int, code: str, step_ms: list[float]) -> dict[str, Any]:
+    return {
+        "scenario": "curve",
+        "noise": "paper",
+        "controller": "tube",
+        "seed": seed,
+        "max_steps": len(step_ms),
+        "steps": len(step_ms),
+        "collision": False,
+        "offroad": False,
+        "min_gap": 5.0,
+        "mean_speed": 3.0,
+        "pass_time": None,
+        "fallback_steps": 0,
+        "infeasible_steps": 0,
+        "containment": 1.0,
+        "coverage": 1.0,
+        "timing_ms": {"total": float(np.median(step_ms))},
+        "timing_p99_ms": float(np.percentile(step_ms, 99)),
+        "step_ms": step_ms,
+        "code": code,
+    }
+
+
+def test_table_pools_the_steps_and_flags_rows_older_than_the_sources() -> None:
+    from safe_tube_env.evaluation import summarize
+
+    # one episode of steps 1..100 ms, one of 101..200 ms: pooled, the steps are 1..200, whose
+    # median is 100.5, p99 (linear interpolation) 1 + 0.99 * 199 = 198.01 and max 200; the
+    # median of the two per-episode p99s would be (99.01 + 199.01) / 2 = 149.01
+    a = [float(v) for v in range(1, 101)]
+    b = [float(v) for v in range(101, 201)]
+    table = summarize(
+        [_record(0, "aaaaaaaaaaaa", a), _record(1, "aaaaaaaaaaaa", b)], "aaaaaaaaaaaa"
+    )
+    row = next(line for line in table.splitlines() if line.startswith("| paper | tube |"))
+    assert "| 100.50 | 198.01 | 200.00 | `aaaaaaaaaaaa` |" in row
+    assert "149.01" not in row and "older" not in row
+    old = summarize([_record(0, "bbbbbbbbbbbb", a)], "aaaaaaaaaaaa")
+    row = next(line for line in old.splitlines() if line.startswith("| paper | tube |"))
+    assert "`bbbbbbbbbbbb` (**older than the sources `aaaaaaaaaaaa`**)" in row
+    # records without per-step times cannot be pooled: the table says nothing rather than a
+    # median of per-episode p99s
+    legacy = _record(0, "aaaaaaaaaaaa", a)
+    del legacy["step_ms"]
+    row = next(
+        line for line in summarize([legacy], "aaaaaaaaaaaa").splitlines() if "| tube |" in line
+    )
+    assert "| - | - | - |" in row

@@ -50,7 +50,7 @@ DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "daqp": {},
     # proxsuite's dense ProxQP, called directly (:func:`_solve_proxqp`), cold start, box
     # constraints native. Settings chosen on the recorded shield QPs of tests/data/shield_qps.npz
-    # (docs/distributed.md, "proxsuite"): with the former settings (through qpsolvers: box rows
+    # (docs/qp_backends.md): with the former settings (through qpsolvers: box rows
     # stacked into C, eps_abs 1e-9, eps_rel 0, max_iter 1000) it reported 122 of 1107
     # DAQP-solved QPs primal infeasible and stopped 2 others up to 1.6e-4 away in the applied
     # input. Three causes, three settings: (1) the infeasibility test fires on these
