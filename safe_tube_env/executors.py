@@ -284,10 +284,20 @@ class _ResubmittingExecutor(cf.Executor):
             try:
                 fut = inner.submit(fn, *args, **kwargs)
                 break
-            except BrokenProcessPool:
-                if not self._renew:
-                    raise
-                self._renew_inner(gen)
+            except (BrokenProcessPool, RuntimeError) as exc:
+                # a broken pool is replaced; a pool shut down because another job replaced it
+                # meanwhile ("cannot schedule new futures") is retried on the new one
+                if self._closed:
+                    outer.set_exception(exc)
+                    return
+                if isinstance(exc, BrokenProcessPool) and self._renew:
+                    self._renew_inner(gen)
+                    continue
+                with self._lock:
+                    replaced = gen != self._generation
+                if not replaced:
+                    outer.set_exception(exc)
+                    return
 
         def done(f: cf.Future[Any]) -> None:
             exc = f.exception() if not f.cancelled() else cf.CancelledError()
@@ -440,12 +450,32 @@ def make_executor(
 
 
 def map_unordered(
-    ex: cf.Executor, fn: Callable[[T], R], jobs: Iterable[T]
+    ex: cf.Executor, fn: Callable[[T], R], jobs: Iterable[T], window: int | None = None
 ) -> Iterator[tuple[T, R]]:
-    """Submit every job, yield ``(job, fn(job))`` as each finishes (completion order)."""
-    futs = {ex.submit(fn, j): j for j in jobs}
-    for fut in cf.as_completed(futs):
-        yield futs[fut], fut.result()
+    """Yield ``(job, fn(job))`` for every job as each finishes (completion order).
+
+    ``window``: at most this many jobs submitted and not yet finished (None: all at once).
+    A local process pool that breaks fails every job it holds, so a window keeps the jobs
+    that spend a retry on a broken pool to the ones that were (nearly) running.
+    """
+    todo = iter(jobs)
+    pending: dict[cf.Future[R], T] = {}
+
+    def fill() -> None:
+        while window is None or len(pending) < window:
+            try:
+                j = next(todo)
+            except StopIteration:
+                return
+            pending[ex.submit(fn, j)] = j
+
+    fill()
+    while pending:
+        done, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+        for fut in done:
+            job = pending.pop(fut)
+            yield job, fut.result()
+        fill()
 
 
 # ----------------------------------------------------------------------------- sweeps
@@ -515,7 +545,8 @@ def run_sweep(
     path.parent.mkdir(parents=True, exist_ok=True)
     if todo:
         with make_executor(config, initializer) as ex, path.open("a") as fh:
-            it = map_unordered(ex, fn, todo)
+            window = 2 * config.workers if config.backend == "process" else None
+            it = map_unordered(ex, fn, todo, window)
             for _, rec in tqdm(it, total=len(todo), desc=f"{desc} ({config.backend})", unit="ep"):
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()

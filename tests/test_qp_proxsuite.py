@@ -103,3 +103,18 @@ def test_proxsuite_refuses_an_unknown_setting_naming_the_valid_ones() -> None:
     with pytest.raises(ValueError, match="eps_abs"):
         solve_qp(_ws(QPS[0]), "proxqp", {"eps_absolute": 1e-6})
     assert "initial_guess" not in DEFAULT_SOLVER_OPTIONS["proxqp"]  # cold start, always
+
+
+def test_proxsuite_gives_up_on_an_infeasible_shield_qp() -> None:
+    """Rows ``z_0 <= -1`` and ``-z_0 <= -1`` (``z_0 >= 1``) make a recorded QP infeasible by
+    construction: the strict infeasibility test must not turn it into a "solution"."""
+    for qp in QPS[:5]:
+        bad = dict(qp)
+        e = np.zeros(len(qp["q"]))
+        e[0] = 1.0
+        bad["G"] = np.vstack([qp["G"], e, -e])
+        bad["h"] = np.r_[qp["h"], -1.0, -1.0]
+        ws = _ws(bad)
+        assert not solve_qp(ws, "daqp").found
+        res = solve_qp(ws, "proxqp")
+        assert not res.found and res.x is None

@@ -60,8 +60,13 @@ DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     # check_duality_gap with eps_duality_gap_abs 1e-7; (3) eps_abs 1e-7 with eps_rel 0 keeps
     # the applied input within 1e-6 of DAQP's (measured 6.4e-7). Warm starts falsely report
     # infeasibility (about 1 % of feasible MPC QPs), so no initial guess is ever passed.
-    # max_iter bounds how long an infeasible QP (not flagged early any more) stalls the loop.
+    # A strict infeasibility test alone makes an infeasible QP run to max_iter (seconds), so
+    # the solve is screened (``infeasibility_screen``): a first pass with proxsuite's own
+    # eps_primal_inf; if that reports infeasibility, an LP (HiGHS) checks the constraints, and
+    # only a feasible QP is solved again with eps_primal_inf 1e-16; an infeasible one is given
+    # up at once.
     "proxqp": {
+        "infeasibility_screen": True,
         "eps_abs": 1e-7,
         "eps_rel": 0.0,
         "check_duality_gap": True,
@@ -257,18 +262,45 @@ def _solve_proxqp(ws: QPWorkspace, options: dict[str, Any]) -> FloatArray | None
 
     opts = dict(options)
     precondition = bool(opts.pop("compute_preconditioner", True))
+    screen = bool(opts.pop("infeasibility_screen", False))
     opts.pop("backend", None)  # qpsolvers' backend choice: this path is always dense
-    qp = proxsuite.proxqp.dense.QP(ws.n_var, 0, ws.n_ineq, True)
-    valid = sorted(a for a in dir(qp.settings) if not a.startswith("_"))
-    for key, val in opts.items():
-        if key not in valid:
-            raise ValueError(f"unknown proxqp option {key!r}; valid: {valid}")
-        setattr(qp.settings, key, val)
     G = ws.G if ws.n_ineq > 0 else None
     h = ws.h if ws.n_ineq > 0 else None
     lo = np.full(ws.n_ineq, -1e20) if ws.n_ineq > 0 else None
-    qp.init(ws.P, ws.q, None, None, G, lo, h, ws.lb, ws.ub, compute_preconditioner=precondition)
-    qp.solve()
-    if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+
+    def run(settings: dict[str, Any]) -> Any:
+        qp = proxsuite.proxqp.dense.QP(ws.n_var, 0, ws.n_ineq, True)
+        valid = sorted(a for a in dir(qp.settings) if not a.startswith("_"))
+        for key, val in settings.items():
+            if key not in valid:
+                raise ValueError(f"unknown proxqp option {key!r}; valid: {valid}")
+            setattr(qp.settings, key, val)
+        qp.init(ws.P, ws.q, None, None, G, lo, h, ws.lb, ws.ub, compute_preconditioner=precondition)
+        qp.solve()
+        return qp.results
+
+    out = proxsuite.proxqp.QPSolverOutput
+    if screen and "eps_primal_inf" in opts:
+        first = {k: v for k, v in opts.items() if k != "eps_primal_inf"}
+        res = run(first)
+        if res.info.status == out.PROXQP_PRIMAL_INFEASIBLE and _feasible(ws):
+            res = run(opts)  # a false alarm: solve again with the strict test
+    else:
+        res = run(opts)
+    if res.info.status != out.PROXQP_SOLVED:
         return None
-    return np.asarray(qp.results.x, dtype=float).copy()
+    return np.asarray(res.x, dtype=float).copy()
+
+
+def _feasible(ws: QPWorkspace) -> bool:
+    """Whether ``G z <= h, lb <= z <= ub`` has a point (an LP with HiGHS, zero objective)."""
+    from scipy.optimize import linprog
+
+    res = linprog(
+        np.zeros(ws.n_var),
+        A_ub=ws.G if ws.n_ineq > 0 else None,
+        b_ub=ws.h if ws.n_ineq > 0 else None,
+        bounds=np.column_stack([ws.lb, ws.ub]),
+        method="highs",
+    )
+    return bool(res.status == 0)
