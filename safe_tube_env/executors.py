@@ -164,7 +164,7 @@ def probe_address(address: str, timeout_s: float, default_port: int) -> None:
 def _connect_dask(address: str, timeout_s: float) -> Any:
     """A ``distributed.Client`` on ``address``, or a ConnectionError after ``timeout_s``.
 
-    The client is made in a helper thread: against a port that accepts TCP but never answers
+    The client is made in a separate thread: against a port that accepts TCP but never answers
     the Dask handshake, ``Client(timeout=...)`` alone waits forever.
     """
     import dask
