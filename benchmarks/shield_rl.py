@@ -699,6 +699,8 @@ def main() -> None:
             a.md = args.md.with_name(f"{args.md.stem}_seed{k}{args.md.suffix}")
         per_seed.append(a)
     code = code_fingerprint()
+    for a in per_seed:
+        a.t_start, a.load_start = time.perf_counter(), os.getloadavg()[0]
     with make_executor(backend) as pool:
         if backend.backend == "ray":  # every training run is a Tune trial
             todo = []
@@ -724,8 +726,10 @@ def run_seed(args: argparse.Namespace, pool: Executor, backend_name: str) -> Non
     seed_offset = EVAL_SEED_OFFSET if args.eval_seed_offset is None else args.eval_seed_offset
     args.out.mkdir(parents=True, exist_ok=True)
     (args.runs / "models").mkdir(parents=True, exist_ok=True)
-    load_start = os.getloadavg()[0]
-    t_start = time.perf_counter()
+    # the whole script's start: with the ray backend the Tune trials ran before this seed's
+    # evaluations, and their time belongs to the run
+    load_start = getattr(args, "load_start", os.getloadavg()[0])
+    t_start = getattr(args, "t_start", time.perf_counter())
 
     train_jobs = make_train_jobs(args)
 
