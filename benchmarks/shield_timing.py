@@ -137,6 +137,8 @@ def main() -> None:
     args = ap.parse_args()
     from safe_tube_env.evaluation import provenance
 
+    load_start = os.getloadavg()[0]
+
     problems: list[tuple[Any, ...]] = []
     orig = sf.SafetyFilter._solve
 
@@ -168,8 +170,9 @@ def main() -> None:
         "",
         f"{len(times['total'])} shield steps over overtake/intersection/curve "
         f"x {args.seeds} seeds; "
-        f"statuses {statuses}. OPENBLAS_NUM_THREADS=1, 2-core machine (other jobs may run). "
-        f"{provenance()}.",
+        f"statuses {statuses}. OPENBLAS_NUM_THREADS=1, 2-core machine (other jobs may run: "
+        f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} after the "
+        f"timed steps). {provenance()}.",
         "",
         "Statistics pooled over all steps (not per episode).",
         "",
