@@ -5,11 +5,15 @@
     safe-tube demo [--scenario intersection] [--controller tube] [--noise paper]
                    [--sensor paper|matched] [--video out.gif]
     safe-tube bench nominal-vs-tube [--episodes N] [--workers K] [--out DIR] [...]
+                                    [--backend process|dask|ray] [--address ADDR]
     safe-tube bench highway-env [--seeds N] [--envs ...] [--policies ...] [--out DIR] [...]
     safe-tube bench commonroad [--seeds N] [--noise paper] [--out DIR] [...]
 
-``bench highway-env`` and ``bench commonroad`` run ``benchmarks/highway_env_shield.py`` and
-``benchmarks/commonroad.py`` of the source checkout (the benchmarks are not installed).
+``--backend dask`` / ``--backend ray`` run the episodes on a Dask or Ray cluster (a local one of
+``--workers`` processes, or the running cluster at ``--address``), with the same records as the
+default process pool (``docs/distributed.md``). ``bench highway-env`` and ``bench commonroad``
+run ``benchmarks/highway_env_shield.py`` and ``benchmarks/commonroad.py`` of the source
+checkout (the benchmarks are not installed).
 """
 
 from __future__ import annotations
@@ -142,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     bsub = b.add_subparsers(dest="bench", required=True)
     bsub.add_parser(
         "nominal-vs-tube",
-        help="nominal vs tube MPC on the paper's scenarios (options: bench nominal-vs-tube -h)",
+        help="nominal vs tube MPC on the paper's scenarios, on local processes, Dask or Ray "
+        "(options: bench nominal-vs-tube -h)",
         add_help=False,
     )
     bsub.add_parser(

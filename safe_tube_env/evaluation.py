@@ -22,17 +22,18 @@ import argparse
 import functools
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from safe_tube_env.executors import BackendConfig
 
 SCENARIOS = ("overtake", "intersection", "curve")
 CONTROLLERS = (
@@ -72,6 +73,32 @@ def code_fingerprint() -> str:
         h.update(str(f.relative_to(root)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:12]
+
+
+def provenance() -> str:
+    """``"sources <fingerprint>, measured <UTC date and time>"``: the line results files carry."""
+    import datetime
+
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return f"sources `{code_fingerprint()}`, measured {now}"
+
+
+def pooled_step_times(records: list[dict[str, Any]]) -> np.ndarray | None:
+    """Every per-step loop time (ms) of the records, pooled; None if a record lacks them.
+
+    Records written before the per-step times were kept (no ``step_ms``) cannot be pooled,
+    and a table built from them says so instead of showing a median of per-episode p99s.
+    """
+    if not records or any("step_ms" not in r for r in records):
+        return None
+    return np.asarray([t for r in records for t in r["step_ms"]], dtype=float)
+
+
+def sources_cell(records: list[dict[str, Any]], current: str) -> str:
+    """Table cell naming the sources of ``records``; a group older than ``current`` says so."""
+    codes = sorted({str(r.get("code", "?")) for r in records})
+    names = ", ".join(f"`{c}`" for c in codes)
+    return names if codes == [current] else f"{names} (**older than the sources `{current}`**)"
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -399,6 +426,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "coverage": covered / cov_checked if cov_checked else None,
         "timing_ms": {k: 1e3 * float(np.median(v)) for k, v in timings.items()},
         "timing_p99_ms": 1e3 * float(np.percentile(timings.get("total", [0.0]), 99)),
+        "step_ms": [round(1e3 * t, 4) for t in timings.get("total", [])],  # pooled stats
         "wall_s": wall,
         "code": code_fingerprint(),
     }
@@ -437,7 +465,12 @@ def load_records(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[str, Any]]:
+def run_jobs(
+    jobs: list[dict[str, Any]],
+    path: Path,
+    workers: int,
+    backend: BackendConfig | None = None,
+) -> list[dict[str, Any]]:
     """Run the jobs not yet in ``path`` (in parallel) and append each record as it finishes.
 
     A job is done when ``path`` holds a record with the same scenario, noise, controller, seed
@@ -445,36 +478,21 @@ def run_jobs(jobs: list[dict[str, Any]], path: Path, workers: int) -> list[dict[
     with another step budget runs its own episodes. Records made by other package sources
     (their ``code`` differs from :func:`code_fingerprint`) do not count as done: they are moved
     to ``<path>.stale`` and their jobs rerun, so the file always describes the current code.
+    ``backend`` says where the episodes run (default: ``workers`` local processes); the
+    records do not depend on it (:mod:`safe_tube_env.executors`).
     """
-    from tqdm import tqdm
+    from safe_tube_env.executors import BackendConfig, run_sweep
 
     jobs = [{"max_steps": DEFAULT_MAX_STEPS, **j} for j in jobs]  # the key needs the budget
-    code = code_fingerprint()
-    old = load_records(path)
-    current = [r for r in old if r.get("code") == code]
-    if len(current) < len(old):
-        stale = path.with_name(path.name + ".stale")
-        with stale.open("a") as fh:
-            for r in old:
-                if r.get("code") != code:
-                    fh.write(json.dumps(r) + "\n")
-        path.write_text("".join(json.dumps(r) + "\n" for r in current))
-    done = {_key(r) for r in current}
-    todo = [j for j in jobs if _key(j) not in done]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if todo:
-        ctx = mp.get_context("spawn")
-        # each worker fingerprints the sources it imported, before running any episode
-        with path.open("a") as fh, ctx.Pool(max(1, workers), initializer=code_fingerprint) as pool:
-            it: Iterable[dict[str, Any]] = pool.imap_unordered(run_episode, todo)
-            for rec in tqdm(it, total=len(todo), desc="episodes", unit="ep"):
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-    return load_records(path)
+    cfg = backend if backend is not None else BackendConfig(workers=max(1, workers))
+    # each local worker fingerprints the sources it imported, before running any episode
+    return run_sweep(
+        run_episode, jobs, path, _key, cfg, code_fingerprint(), initializer=code_fingerprint
+    )
 
 
 # ----------------------------------------------------------------------------- reporting
-def summarize(records: list[dict[str, Any]]) -> str:
+def summarize(records: list[dict[str, Any]], current: str | None = None) -> str:
     """Markdown tables, one per scenario, one row per noise x controller.
 
     Besides safety (collisions, off-road, gaps) and tracking, each row has the task metrics:
@@ -484,9 +502,15 @@ def summarize(records: list[dict[str, Any]]) -> str:
     :func:`~safe_tube_env.liveness.road_ahead_clear`), mean seconds per episode; the episodes
     with a stall (such a standstill of at least 1 s) and those that end in one. A table of the
     stalls found (:func:`~safe_tube_env.liveness.find_stalls`) follows.
+
+    Loop times are pooled over every step of the row's episodes (median, p99, max of the
+    per-step times; ``-`` for records without per-step times). The last column names the
+    sources the row was measured with and flags a row older than ``current`` (default: the
+    fingerprint of the sources now, :func:`code_fingerprint`).
     """
     from safe_tube_env.liveness import find_stalls
 
+    current = code_fingerprint() if current is None else current
     lines = []
     for scen in SCENARIOS:
         rows = [r for r in records if r["scenario"] == scen]
@@ -500,9 +524,9 @@ def summarize(records: list[dict[str, Any]]) -> str:
             "passed target [95% Wilson] | median time to pass s | clear-road standstill s | "
             "stalled episodes | ended stalled | "
             "fallback+infeasible steps % | tube containment % | W coverage % | "
-            "loop median ms | loop p99 ms |",
+            "loop median ms | loop p99 ms (pooled) | loop max ms | sources |",
             "|---|---|---:|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"
-            "---:|---:|",
+            "---:|---:|---:|---|",
         ]
         for noise in NOISES:
             for ctrl in CONTROLLERS:
@@ -519,8 +543,6 @@ def summarize(records: list[dict[str, Any]]) -> str:
                 fb = sum(r["fallback_steps"] + r["infeasible_steps"] for r in g)
                 cont = [r["containment"] for r in g if r["containment"] is not None]
                 cov = [r["coverage"] for r in g if r["coverage"] is not None]
-                loop = [r["timing_ms"].get("total", float("nan")) for r in g]
-                p99 = [r["timing_p99_ms"] for r in g]
                 p_lo, p_hi = wilson_interval(len(passes), n)
                 passed = f"{len(passes)}/{n} [{p_lo:.2f}, {p_hi:.2f}]"
                 live = [r for r in g if "stall_runs" in r]
@@ -530,6 +552,14 @@ def summarize(records: list[dict[str, Any]]) -> str:
                     ended = f"{sum(bool(r['ended_stalled']) for r in live)}/{len(live)}"
                 else:
                     standstill = stalled = ended = "-"
+                pooled = pooled_step_times(g)
+                if pooled is not None and pooled.size:
+                    loop = (
+                        f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
+                        f"{pooled.max():.2f}"
+                    )
+                else:
+                    loop = "- | - | -"
                 lines.append(
                     f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
                     f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
@@ -539,7 +569,7 @@ def summarize(records: list[dict[str, Any]]) -> str:
                     f"{100 * fb / max(steps, 1):.1f} | "
                     f"{(f'{100 * np.mean(cont):.2f}' if cont else '-')} | "
                     f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | "
-                    f"{np.median(loop):.2f} | {np.median(p99):.2f} |"
+                    f"{loop} | {sources_cell(g, current)} |"
                 )
         lines.append("")
     stalls = find_stalls([r for r in records if "stall_runs" in r])
@@ -643,6 +673,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     )
     ap.add_argument("--figures", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--gif", action="store_true", help="also write one GIF per scenario")
+    from safe_tube_env.executors import add_backend_arguments, backend_from_args
+
+    add_backend_arguments(ap)
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
@@ -661,7 +694,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         for i in range(args.episodes)
     ]
     t0 = time.perf_counter()
-    records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers)
+    backend = backend_from_args(args)
+    records = run_jobs(jobs, args.out / "episodes.jsonl", args.workers, backend)
     wanted = {_key(j) for j in jobs}
     records = [r for r in records if _key(r) in wanted]
     layers = layer_table(records)
@@ -669,7 +703,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     header = (
         f"# Nominal vs tube MPC\n\n{len(records)} episodes, up to {args.max_steps} steps "
         f"(0.05 s) each, seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
-        f"{args.workers} workers, {time.perf_counter() - t0:.0f} s wall.\n\n"
+        f"{args.workers} workers ({backend.backend} backend), "
+        f"{time.perf_counter() - t0:.0f} s wall; {provenance()}.\n\n"
     )
     (args.out / "results.md").write_text(header + table)
     print(header + table)
@@ -690,14 +725,13 @@ def layer_table(records: list[dict[str, Any]]) -> str:
     Columns: episodes; collisions and off-road episodes with 95 % Wilson intervals; the share
     of steps that were ``infeasible`` (no certified QP: braking), ``fallback`` and solved by
     the continuation; the mean speed; the W coverage and the steps whose residual left W; and
-    the loop time per step, median and p99 pooled over every step's per-episode median and
-    p99 (the records keep per-episode statistics).
+    the loop time per step, median, p99 and max pooled over every step of the row's episodes.
     """
     lines = [
         "| noise | controller | episodes | collisions [95% Wilson] | off-road [95% Wilson] | "
         "infeasible steps % | fallback steps % | continuation steps % | mean speed m/s | "
-        "W coverage % | steps outside W | loop median ms | loop p99 ms (max over episodes) |",
-        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "W coverage % | steps outside W | loop median ms | loop p99 ms | loop max ms |",
+        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for noise in NOISES:
         for ctrl in CONTROLLERS:
@@ -715,14 +749,19 @@ def layer_table(records: list[dict[str, Any]]) -> str:
             cont = sum(r.get("continuation_steps", 0) for r in g)
             cov = [r["coverage"] for r in g if r["coverage"] is not None]
             w_out = sum(r.get("w_outside_steps", 0) for r in g)
-            loop = [r["timing_ms"].get("total", float("nan")) for r in g]
-            p99 = [r["timing_p99_ms"] for r in g]
+            pooled = pooled_step_times(g)
+            if pooled is not None and pooled.size:
+                loop = (
+                    f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
+                    f"{pooled.max():.2f}"
+                )
+            else:
+                loop = "- | - | -"
             lines.append(
                 f"| {noise} | {ctrl} | {n} | {col} [{c_lo:.3f}, {c_hi:.3f}] | "
                 f"{off} [{o_lo:.3f}, {o_hi:.3f}] | {100 * inf / steps:.2f} | "
                 f"{100 * fb / steps:.2f} | {100 * cont / steps:.2f} | "
                 f"{np.mean([r['mean_speed'] for r in g]):.2f} | "
-                f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | {w_out} | "
-                f"{np.median(loop):.2f} | {np.max(p99):.2f} |"
+                f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | {w_out} | {loop} |"
             )
     return "\n".join(lines) + "\n"

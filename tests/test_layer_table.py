@@ -24,6 +24,7 @@ def _record(ctrl: str, collision: bool, offroad: bool, steps: int, inf: int) -> 
         "mean_speed": 10.0,
         "timing_ms": {"total": 2.0},
         "timing_p99_ms": 4.0,
+        "step_ms": [1.0] * steps,
     }
 
 

@@ -48,12 +48,34 @@ SOLVERS: tuple[str, ...] = ("daqp", "proxqp", "osqp", "clarabel")
 
 DEFAULT_SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "daqp": {},
-    # Dense backend, cold start: proxsuite's warm start falsely reports primal infeasibility on
-    # about 1 % of feasible MPC QPs here, so no initvals are ever passed to it.
-    # The iteration bound limits how long an infeasible QP can stall the loop (with proxsuite's
-    # default max_iter = 10^4 it took minutes on infeasible shield QPs, ~20 s with 10^3: its
-    # inner iterations are not bounded through qpsolvers); DAQP detects infeasibility at once.
-    "proxqp": {"backend": "dense", "eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 1000},
+    # proxsuite's dense ProxQP, called directly (:func:`_solve_proxqp`), cold start, box
+    # constraints native. Settings chosen on the recorded shield QPs of tests/data/shield_qps.npz
+    # (docs/qp_backends.md): with the former settings (through qpsolvers: box rows
+    # stacked into C, eps_abs 1e-9, eps_rel 0, max_iter 1000) it reported 122 of 1107
+    # DAQP-solved QPs primal infeasible and stopped 2 others up to 1.6e-4 away in the applied
+    # input. Three causes, three settings: (1) the infeasibility test fires on these
+    # ill-conditioned QPs (eigenvalues of P down to 1e-5) long before convergence:
+    # eps_primal_inf 1e-16 (proxsuite's default 1e-4); (2) a point with small primal and dual
+    # residuals can still be far from optimal (a QP "solved" 8.8e-3 away in u):
+    # check_duality_gap with eps_duality_gap_abs 1e-7; (3) eps_abs 1e-7 with eps_rel 0 keeps
+    # the applied input within 1e-6 of DAQP's (measured 6.4e-7). Warm starts falsely report
+    # infeasibility (about 1 % of feasible MPC QPs), so no initial guess is ever passed.
+    # A strict infeasibility test alone makes an infeasible QP run to max_iter (seconds), so
+    # the solve is screened (``infeasibility_screen``): a first pass with proxsuite's own
+    # eps_primal_inf; if that reports infeasibility, an LP (HiGHS) checks the constraints, and
+    # only a feasible QP is solved again with eps_primal_inf 1e-16; an infeasible one is given
+    # up at once.
+    "proxqp": {
+        "infeasibility_screen": True,
+        "eps_abs": 1e-7,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "eps_duality_gap_abs": 1e-7,
+        "eps_duality_gap_rel": 0.0,
+        "eps_primal_inf": 1e-16,
+        "max_iter": 1000,
+        "compute_preconditioner": True,
+    },
     # OSQP is first order: tight tolerances plus polishing to agree with the active-set solvers.
     "osqp": {
         "eps_abs": 1e-8,
@@ -249,10 +271,14 @@ def solve_qp(
     try:
         if solver == "daqp" and n_eq > 0:
             x = _daqp_with_equalities(ws, kwargs)
+        elif solver == "proxqp" and n_eq == 0:
+            x = _solve_proxqp(ws, kwargs)
         else:
             x = qpsolvers.solve_qp(
                 P, ws.q, G, h, A=A, b=b, lb=ws.lb, ub=ws.ub, solver=solver, **kwargs
             )
+    except ValueError:  # a bad option is the caller's error, not a failed solve
+        raise
     except Exception:  # a backend error is a failed solve, handled by the MPC's fallback
         x = None
     solve_s = time.perf_counter() - t0
@@ -264,3 +290,72 @@ def solve_qp(
     if n_eq > 0:
         viol = max(viol, float(np.max(np.abs(ws.A @ x - ws.b), initial=0.0)))
     return QPResult(np.asarray(x, dtype=float), viol <= tol, solve_s, viol)
+
+
+def _solve_proxqp(ws: QPWorkspace, options: dict[str, Any]) -> FloatArray | None:
+    """Solve ``ws`` with proxsuite's dense ProxQP, cold start, native box constraints.
+
+    Parameters
+    ----------
+    ws : QPWorkspace
+        The assembled problem; ``G z <= h`` becomes ``-1e20 <= G z <= h``.
+    options : dict
+        ProxQP settings (attributes of ``proxsuite.proxqp.Settings``), plus
+        ``compute_preconditioner`` (bool) for ``init``.
+
+    Returns
+    -------
+    ndarray, shape (n_var,) or None
+        The minimizer when ProxQP reports it solved, else None.
+
+    Raises
+    ------
+    ValueError
+        On an option that is not a ProxQP setting (naming the valid ones).
+    """
+    import proxsuite
+
+    opts = dict(options)
+    precondition = bool(opts.pop("compute_preconditioner", True))
+    screen = bool(opts.pop("infeasibility_screen", False))
+    opts.pop("backend", None)  # qpsolvers' backend choice: this path is always dense
+    G = ws.G if ws.n_ineq > 0 else None
+    h = ws.h if ws.n_ineq > 0 else None
+    lo = np.full(ws.n_ineq, -1e20) if ws.n_ineq > 0 else None
+
+    def run(settings: dict[str, Any]) -> Any:
+        qp = proxsuite.proxqp.dense.QP(ws.n_var, 0, ws.n_ineq, True)
+        valid = sorted(a for a in dir(qp.settings) if not a.startswith("_"))
+        for key, val in settings.items():
+            if key not in valid:
+                raise ValueError(f"unknown proxqp option {key!r}; valid: {valid}")
+            setattr(qp.settings, key, val)
+        qp.init(ws.P, ws.q, None, None, G, lo, h, ws.lb, ws.ub, compute_preconditioner=precondition)
+        qp.solve()
+        return qp.results
+
+    out = proxsuite.proxqp.QPSolverOutput
+    if screen and "eps_primal_inf" in opts:
+        first = {k: v for k, v in opts.items() if k != "eps_primal_inf"}
+        res = run(first)
+        if res.info.status == out.PROXQP_PRIMAL_INFEASIBLE and _feasible(ws):
+            res = run(opts)  # a false alarm: solve again with the strict test
+    else:
+        res = run(opts)
+    if res.info.status != out.PROXQP_SOLVED:
+        return None
+    return np.asarray(res.x, dtype=float).copy()
+
+
+def _feasible(ws: QPWorkspace) -> bool:
+    """Whether ``G z <= h, lb <= z <= ub`` has a point (an LP with HiGHS, zero objective)."""
+    from scipy.optimize import linprog
+
+    res = linprog(
+        np.zeros(ws.n_var),
+        A_ub=ws.G if ws.n_ineq > 0 else None,
+        b_ub=ws.h if ws.n_ineq > 0 else None,
+        bounds=np.column_stack([ws.lb, ws.ub]),
+        method="highs",
+    )
+    return bool(res.status == 0)
