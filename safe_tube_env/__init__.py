@@ -7,6 +7,8 @@ Importing the package registers the Gymnasium environments ``SafeTube-v0`` (pass
 CommonRoad scenario file (``docs/commonroad.md``).
 The core math modules (dynamics, geometry, prediction, planning, learning, control) import no
 gymnasium; the registration below is the only reason this file imports it.
+
+Docstrings cite the design document as "DESIGN §N": its section N, in ``docs/design.md``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The safety filter: prediction → Frenet plan → IRIS → GP bound W → tube MPC → safe action.
 
 This is the pure core (no gymnasium) behind :class:`~safe_tube_env.wrappers.TubeMPCShield` and
-the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (docs/design.md §2):
+the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (DESIGN §2):
 
 1. the GP update with the residual of the last transition (perceived states, applied input), and
    the disturbance box ``W = mu ± c sigma`` at the current state (or a fixed oracle box);
@@ -13,7 +13,7 @@ the full-stack agents. One call of :meth:`SafetyFilter.project` runs, in order (
 5. the tube MPC (or the nominal MPC), whose objective is the distance of the *applied* input
    ``ubar_0 + K (x - xbar_0)`` to the policy's command (plus a small tracking term), or pure plan
    tracking when there is no policy (the full-stack agents);
-6. **safety beyond the horizon** (model-predictive shielding, docs/design.md §5): the candidate is
+6. **safety beyond the horizon** (model-predictive shielding, DESIGN §5): the candidate is
    accepted only if a backup in lane started from the nominal next state ``xbar_1`` stays
    clear of the other cars over the planning horizon, with the tube and perception margins (the
    sound reachable sets for the short term, then the long-term envelope of
@@ -465,7 +465,7 @@ class Continuation:
 
 @dataclass(frozen=True)
 class Certificate:
-    """What one filter step certified (docs/design.md §4), as one object.
+    """What one filter step certified (DESIGN §4), as one object.
 
     One object rather than separate arrays so that vectorized envs can batch ``info["shield"]``:
     the IRIS region's face count and the tube's generator count change from step to step, and
@@ -1081,7 +1081,7 @@ class SafetyFilter:
     def _rest_is_clear(
         self, perception: Perception, plan: Plan, margin: float, a_brake: float | None = None
     ) -> bool:
-        """Whether the backup's rest pose stays clear until ``rest_horizon`` (docs/design.md §5).
+        """Whether the backup's rest pose stays clear until ``rest_horizon`` (DESIGN §5).
 
         A braking backup ends at standstill; a car whose path crosses the rest pose hits it
         after the planning horizon (the crossing car of the intersection). The rest pose
