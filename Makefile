@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 DEMO_OUT ?= runs/demo
 demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(PY) benchmarks/nominal_vs_tube.py --episodes 3 --workers 2 \
-		--max-steps 300 --out $(DEMO_OUT)
+		--controllers nominal tube paper-nominal paper-tube --max-steps 300 --out $(DEMO_OUT)
 
 scripted-demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(PY) benchmarks/demo.py

@@ -166,13 +166,16 @@ def test_summary_columns_are_the_hand_computed_means_shares_and_medians() -> Non
     lo, hi = wilson_interval(1, 3)
     assert cells[2:6] == ["3", "1", f"0.333 [{lo:.3f}, {hi:.3f}]", "1"]
     assert cells[6:9] == ["1.00", "0.50", "6.00"]  # mean and worst gap, mean speed
-    assert cells[9] == "4.5 (2/3)"  # mean time to pass over the 2 episodes that passed
-    assert cells[10] == f"{100 * 15 / 160:.1f}"  # fallback + infeasible steps / all steps
-    assert cells[11] == "95.00"  # containment: mean of the episodes that have one
-    assert cells[12] == "80.00"  # coverage: likewise (one episode)
-    assert cells[13:15] == ["3.50", "6.00"]  # medians over episodes of median and p99 loop
+    p_lo, p_hi = wilson_interval(2, 3)
+    assert cells[9] == f"2/3 [{p_lo:.2f}, {p_hi:.2f}]"  # passed the target, Wilson interval
+    assert cells[10] == "4.5"  # median time to pass over the 2 episodes that passed
+    assert cells[11:14] == ["-", "-", "-"]  # no liveness fields in these records
+    assert cells[14] == f"{100 * 15 / 160:.1f}"  # fallback + infeasible steps / all steps
+    assert cells[15] == "95.00"  # containment: mean of the episodes that have one
+    assert cells[16] == "80.00"  # coverage: likewise (one episode)
+    assert cells[17:20] == ["-", "-", "-"]  # no per-step times: nothing to pool
     nominal = _row(table, "nominal")
-    assert nominal[10] == "10.0" and nominal[11:13] == ["-", "-"]
+    assert nominal[14] == "10.0" and nominal[15:17] == ["-", "-"]
     comp = next(r for r in table.splitlines() if r.startswith("| tube |"))
     assert [c.strip() for c in comp.strip("|").split("|")][1:] == ["0.700", "3.500"]
     assert re.search(r"\| component \| iris \| total \|", table)
