@@ -247,17 +247,17 @@ class ShieldConfig:
         pass that is clearing a crossing, and can stop the car in the crossing car's path
         (``tests/test_shield_training_collisions.py`` replays two such episodes). Default on.
     recursive_feasibility : bool
-        On the steps without a policy command (the full-stack agents), the main candidate's
-        MPC ends its nominal on the reference (``xbar_N = x_ref_N``, the terminal set), and an
-        accepted solve is remembered with its reference, tube and region. When the next
-        step's QP is infeasible, the filter solves the *continuation*: the previous reference
-        shifted by one step and extended by one lane-holding, non-accelerating model step,
-        the previous tube, the previous region's faces for the steps they covered and this
-        step's region for the new last step. The previous solution, shifted, is feasible for
-        it whenever the perceived state stayed in ``xbar_1 ⊕ Z`` and the extended end is
-        admissible (the argument and its assumptions: ``docs/tube_mpc.md``). Off, each step's
-        QP is built from scratch and a lost feasibility falls back to the shifted plan and
-        then to braking.
+        Tube MPC only (``robust``). On the steps without a policy command (the full-stack
+        agents), the main candidate's MPC ends its nominal on the reference
+        (``xbar_N = x_ref_N``, the terminal set), and an accepted solve is remembered with its
+        reference, tube and region. When the next step's QP is infeasible, the filter solves
+        the *continuation*: the previous reference shifted by one step and extended by one
+        lane-holding, non-accelerating model step, the previous tube, the previous region's
+        faces for the steps they covered and this step's region for the new last step. The
+        previous solution, shifted, is feasible for it whenever the perceived state stayed in
+        ``xbar_1 ⊕ Z`` and the extended end is admissible (the argument and its assumptions:
+        ``docs/tube_mpc.md``). Off, each step's QP is built from scratch and a lost
+        feasibility falls back to the shifted plan and then to braking.
     plan_consistency : bool
         When no new Frenet candidate is feasible, keep the previous plan if the part of it
         still ahead is clear of the new prediction (:meth:`SafetyFilter._previous_plan_clear`);
@@ -1805,8 +1805,15 @@ class SafetyFilter:
         return self._solve_in(mpc, x, x_ref, u_ref, region, W, target, None, terminal=False)
 
     def _terminal_on(self, target: FloatArray | None) -> bool:
-        """Whether this solve ends its nominal on the reference (the terminal set)."""
-        return self.config.recursive_feasibility and target is None
+        """Whether this solve ends its nominal on the reference (the terminal set).
+
+        Only for the tube MPC: the continuation needs the next state inside the tube around
+        the shifted nominal, and the nominal MPC's tube is a point (its nominal starts at the
+        perceived state, which no disturbance leaves where the model put it). With it, the
+        nominal MPC held a car at rest: every reference began at the previous one, off the
+        state, which a car at rest cannot reach sideways in 0.25 s.
+        """
+        return self.config.recursive_feasibility and self.config.robust and target is None
 
     def _solve_in(
         self,
