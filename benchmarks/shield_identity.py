@@ -132,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         args.file.parent.mkdir(parents=True, exist_ok=True)
         meta = {"sources": code_fingerprint(), "steps": len(new["u"])}
-        np.savez_compressed(args.file, meta=np.array(json.dumps(meta)), **new)
+        arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta)), **new}
+        np.savez_compressed(args.file, **arrays)
         print(f"recorded {len(new['u'])} shield steps on sources {meta['sources']} to {args.file}")
         return 0
     if not args.file.exists():
