@@ -30,7 +30,7 @@ order across all cells, so a stopped run has equally many seeds per cell (give o
 Usage::
 
     python benchmarks/highway_env_shield.py --seeds 100 --budget-s 1200
-    safe-tube bench highway-env --seeds 3 --out /tmp/hw   # the same script
+    safe-tube bench highway-env --seeds 3 --out runs/hw   # the same script
 """
 
 from __future__ import annotations
@@ -467,13 +467,18 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     for r in paired(records):
         if r["shielded"]:
             n_seeds[(r["env"], r["policy"])] += 1
+    few = (
+        " (fewer than the 100 per cell that a tight rate bound needs)"
+        if max(n_seeds.values(), default=0) < 100
+        else ""
+    )
     head = [
         "# HighwayEnvShield on highway-env's own environments",
         "",
         f"Date {_dt.date.today().isoformat()}, sources `{code}`, highway-env "
         f"{_highway_env_version()}; {min(n_seeds.values(), default=0)}-"
-        f"{max(n_seeds.values(), default=0)} seeds per cell (the issue asks for 100; the run "
-        "is sized to the CPU budget), the same seeds shielded and unshielded (unpaired records "
+        f"{max(n_seeds.values(), default=0)} seeds per cell"
+        f"{few}, the same seeds shielded and unshielded (unpaired records "
         "left out). Made by `benchmarks/highway_env_shield.py`.",
         "",
     ]

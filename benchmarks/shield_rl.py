@@ -24,7 +24,7 @@ Usage::
 
     python benchmarks/shield_rl.py                        # full budget (see --help)
     python benchmarks/shield_rl.py --backend ray --seeds 0 1 2 --ppo-steps 256 --sac-steps 256 \
-        --eval-episodes 2 --out /tmp/srl --runs /tmp/srl_runs --md /tmp/srl.md  # tiny Tune run
+        --eval-episodes 2 --out runs/srl --runs runs/srl_runs --md runs/srl.md  # tiny Tune run
     python benchmarks/shield_rl.py --ppo-steps 4096 --sac-steps 2048 --eval-episodes 5 \\
         --out runs/srl --runs runs/srl_runs --md runs/srl.md    # smoke run
     tensorboard --logdir runs/shield_rl/tb
