@@ -1,17 +1,24 @@
 """safe_tube_env: safe planning and control under uncertainty for self-driving.
 
-Importing the package registers the Gymnasium environments ``SafeTube-v0`` (pass
-``scenario=...``) and the per-scenario ids ``SafeTube-Overtake-v0``,
+The package registers the Gymnasium environments ``SafeTube-v0`` (pass ``scenario=...``) and the per-scenario ids ``SafeTube-Overtake-v0``,
 ``SafeTube-Intersection-v0``, ``SafeTube-Curve-v0`` and ``SafeTube-Random-v0``;
 ``gymnasium.make("SafeTube-v0", scenario="commonroad", scenario_file=PATH)`` replays a
 CommonRoad scenario file (``docs/commonroad.md``).
-The core math modules (dynamics, geometry, prediction, planning, learning, control) import no
-gymnasium; the registration below is the only reason this file imports it.
+with Gymnasium when Gymnasium is imported (at once if it already is): importing the package does
+not import Gymnasium, so the core math modules (dynamics, geometry, prediction, planning,
+learning, control) and the shield core :mod:`safe_tube_env.shield` load without it.
 
 Docstrings cite the design document as "DESIGN §N": its section N, in ``docs/design.md``.
 """
 
 from __future__ import annotations
+
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+from collections.abc import Sequence
+from types import ModuleType
 
 __version__ = "0.1.0"
 
@@ -26,6 +33,7 @@ _IDS = {
 
 
 def _register() -> None:
+    """Register the environment ids with Gymnasium (imports it)."""
     try:
         from gymnasium.envs.registration import register, registry
     except ImportError:  # pragma: no cover - gymnasium is a hard dependency
@@ -37,6 +45,33 @@ def _register() -> None:
         register(id=env_id, entry_point=_ENTRY, kwargs=kwargs, max_episode_steps=None)
 
 
-_register()
+class _RegisterWhenImported(importlib.abc.MetaPathFinder):
+    """Finds no module itself: runs :func:`_register` once ``gymnasium`` has been imported."""
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname != "gymnasium":
+            return None
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(fullname)
+        loader = None if spec is None else spec.loader
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        run = loader.exec_module
+
+        def exec_module(module: ModuleType) -> None:
+            run(module)
+            _register()
+
+        loader.exec_module = exec_module  # type: ignore[method-assign]
+        return spec
+
+
+if "gymnasium" in sys.modules:
+    _register()
+else:
+    sys.meta_path.insert(0, _RegisterWhenImported())
 
 __all__ = ["__version__"]

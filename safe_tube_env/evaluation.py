@@ -197,7 +197,7 @@ class _PlannerOracle:
 
     def __init__(self, env: Any) -> None:
         from safe_tube_env.wrappers import ShieldConfig
-        from safe_tube_env.wrappers.safety_filter import SafetyFilter
+        from safe_tube_env.shield import SafetyFilter
 
         base = env.unwrapped
         self.env = env

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig
+from safe_tube_env.shield import FilterResult, SafetyFilter, ShieldConfig
 
 __all__ = ["MPCAgent", "NominalMPCAgent", "TubeMPCAgent"]
 

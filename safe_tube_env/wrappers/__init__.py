@@ -8,7 +8,7 @@ from safe_tube_env.wrappers.highway_env_shield import (
     HighwayShieldConfig,
 )
 from safe_tube_env.wrappers.safe_rl import SafetyGymnasiumStep, safety_gymnasium_step
-from safe_tube_env.wrappers.safety_filter import (
+from safe_tube_env.shield import (
     Certificate,
     FilterResult,
     SafetyFilter,

@@ -68,7 +68,7 @@ from safe_tube_env.learning import state_residual
 from safe_tube_env.perception import Perception
 from safe_tube_env.prediction import PredictionConfig
 from safe_tube_env.wrappers.highway_env_perception import HighwayPerception
-from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig
+from safe_tube_env.shield import FilterResult, SafetyFilter, ShieldConfig
 
 FloatArray = NDArray[np.float64]
 

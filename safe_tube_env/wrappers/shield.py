@@ -23,7 +23,7 @@ import numpy as np
 from safe_tube_env.envs.rendering import Overlay
 from safe_tube_env.geometry import HPolytope
 from safe_tube_env.perception import Perception
-from safe_tube_env.wrappers.safety_filter import FilterResult, SafetyFilter, ShieldConfig
+from safe_tube_env.shield import FilterResult, SafetyFilter, ShieldConfig
 
 __all__ = ["TubeMPCShield", "draw_certificate"]
 

@@ -1,0 +1,191 @@
+"""The Frenet plan of one filter step and the start of the MPC's nominal (DESIGN §3).
+
+The plan is re-planned every ``replan_every`` steps (else the previous one is kept), from the
+perceived state at the heading the tube's nominal moves along. With ``plan_continuity`` the
+previous plan is continued while the car follows it (temporal consistency, Werling et al.
+2010), and the nominal then starts at the plan's heading; else the plan starts afresh from the
+perceived state at the road's heading. With a continuation of the last accepted solve
+(``docs/tube_mpc.md``) the nominal starts where the last accepted reference is now: the tube
+bounds the perceived state around it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from safe_tube_env.control.mpc import NominalMPC, TubeMPC
+from safe_tube_env.learning import DisturbanceBound
+from safe_tube_env.perception import Perception
+from safe_tube_env.planning import FrenetPlanner, Plan
+from safe_tube_env.planning.frenet import frenet_to_cartesian
+from safe_tube_env.planning.frenet_planner import first_conflict_steps
+from safe_tube_env.planning.replan import replan_start
+from safe_tube_env.prediction import Occupancy, beside_in_other_lane, hold_in_lane
+from safe_tube_env.shield.backups import frenet_state, margin
+from safe_tube_env.shield.region import nominal_heading_state, plan_footprint
+from safe_tube_env.shield.state import ShieldState
+from safe_tube_env.shield.types import Setup
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["PlanStep", "plan_step", "previous_plan_clear"]
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    """The plan of one step and the start of the nominal.
+
+    Attributes
+    ----------
+    plan : Plan
+        The current Frenet plan.
+    plan_time : float
+        Perception time the plan starts at, s.
+    x_nom : ndarray, shape (4,)
+        Start of the MPC's nominal and reference: the perceived state with the tube-consistent
+        heading (:func:`~safe_tube_env.shield.region.nominal_heading_state`), or the start of
+        the continuation reference.
+    heading_bias : float
+        The heading centre of this step's tube ``Z``, rad.
+    """
+
+    plan: Plan
+    plan_time: float
+    x_nom: FloatArray
+    heading_bias: float
+
+
+def previous_plan_clear(
+    setup: Setup,
+    perception: Perception,
+    prev: Plan | None,
+    prev_time: float,
+    occ: Occupancy,
+    length: float,
+    width: float,
+) -> bool:
+    """Whether the previous plan, still ahead of the car, is clear of this step's prediction.
+
+    When no new candidate is feasible, the rest of the previous plan ``prev`` (started at
+    ``prev_time``, s) is a candidate too (temporal consistency of the planner): it was
+    collision-free against the previous prediction, and it is kept only if it is collision-free
+    against this one (the planner's own collision test with the footprint ``length`` x
+    ``width``, m, every obstacle, over the part that remains) and at least ``plan_keep_min`` s
+    of it remain. Sampled candidates from the new start, with their fixed terminal times, can
+    all miss a maneuver that the previous plan is already half way through.
+    """
+    if not setup.config.plan_consistency or prev is None or not prev.feasible:
+        return False
+    dt_p = setup.planner.dt
+    m = round((perception.time - prev_time) / dt_p)
+    n = prev.t.shape[0]
+    if m < 1 or (n - 1 - m) * dt_p < setup.config.plan_keep_min - 1e-9:
+        return False
+    rest = replace(
+        prev,
+        **{
+            k: getattr(prev, k)[m:]
+            for k in ("x", "y", "v", "theta", "kappa", "a", "s", "s_dot", "s_ddot", "d")
+        },
+        d_dot=prev.d_dot[m:],
+        d_ddot=prev.d_ddot[m:],
+        t=prev.t[m:] - prev.t[m],
+        candidates=None,
+    )
+    if occ.n_obstacles == 0:
+        return True
+    first = first_conflict_steps(
+        rest, occ, ego_length=length, ego_width=width, config=setup.planner
+    )
+    return bool(np.all(first >= rest.t.shape[0]))
+
+
+def plan_step(
+    setup: Setup,
+    planner: FrenetPlanner,
+    mpc: TubeMPC | NominalMPC,
+    perception: Perception,
+    x: FloatArray,
+    W: DisturbanceBound,
+    occ: Occupancy,
+    state: ShieldState,
+    cont_start: FloatArray | None,
+) -> PlanStep:
+    """The step's Frenet plan and the start of the nominal (module docstring).
+
+    Parameters
+    ----------
+    setup : Setup
+    planner : FrenetPlanner
+    mpc : TubeMPC or NominalMPC
+        The MPC (its tubes set the nominal heading and the planner's footprint).
+    perception : Perception
+    x : ndarray, shape (4,)
+        The perceived (clamped) ego state.
+    W : DisturbanceBound
+        The step's disturbance box.
+    occ : Occupancy
+        The step's prediction.
+    state : ShieldState
+        The episode state (its plan, plan time, step count and last input are read).
+    cont_start : ndarray, shape (4,), or None
+        The start of the continuation reference, when there is one.
+    """
+    cfg = setup.config
+    start, follows = replan_start(
+        state.plan, perception.time - state.plan_time, frenet_state(perception, x)
+    )
+    follows &= cfg.plan_continuity
+    th_follow: float | None = None
+    # a plan's heading atan(d_dot / s_dot) near standstill is not a motion the car can make:
+    # there the road's heading stays the target
+    if follows and float(start.s_dot) >= 2.0:
+        th_follow = float(
+            frenet_to_cartesian(
+                perception.road.reference,
+                start.s,
+                start.s_dot,
+                start.s_ddot,
+                start.d,
+                start.d_dot,
+                start.d_ddot,
+            ).theta
+        )
+    x_nom, heading_bias = nominal_heading_state(setup, perception, x, mpc, W, th_follow)
+    if cont_start is not None:
+        x_nom = cont_start.copy()
+    length, width = plan_footprint(setup, perception, mpc, x, W, margin(setup, None))
+    plan, plan_time = state.plan, state.plan_time
+    if plan is None or state.step % cfg.replan_every == 0:
+        if not follows and cfg.plan_continuity:
+            # afresh, at zero acceleration: the last command of a car that left its plan (the
+            # braking of a refused step, say) is not a state the new plan continues
+            start = frenet_state(perception, x_nom, 0.0)
+        elif not follows:  # without continuity: from the commanded acceleration
+            a_now = 0.0 if state.prev_u is None else float(state.prev_u[0])
+            if x[2] < 1.0:  # a standing car pressing the brake does not decelerate
+                a_now = max(a_now, 0.0)
+            start = frenet_state(perception, x_nom, a_now)
+        # the planner holds cars beside the ego in their lanes; IRIS, the MPC and the backup
+        # check keep their sound short-term sets
+        occ_plan = occ
+        if cfg.hold_beside_in_lane:
+            beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
+            occ_plan = hold_in_lane(occ, perception.obstacles, beside, setup.prediction)
+        new_plan = planner.plan(
+            start,
+            occ_plan,
+            perception.road,
+            ego_length=length,
+            ego_width=width,
+            reference_speed=perception.reference_speed,
+        )
+        if new_plan.feasible or not previous_plan_clear(
+            setup, perception, plan, plan_time, occ_plan, length, width
+        ):
+            plan, plan_time = new_plan, perception.time
+    assert plan is not None
+    return PlanStep(plan, plan_time, x_nom, heading_bias)
