@@ -41,8 +41,8 @@ from safe_tube_env.envs.commonroad_scenario import RECORDED_TRAFFIC_PREDICTION
 from safe_tube_env.evaluation import code_fingerprint
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.prediction import PredictionConfig, predict
+from safe_tube_env.shield import SafetyFilter, ShieldConfig
 from safe_tube_env.wrappers import TubeMPCShield
-from safe_tube_env.wrappers.safety_filter import SafetyFilter, ShieldConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data" / "commonroad"

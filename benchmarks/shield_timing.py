@@ -36,8 +36,9 @@ import numpy as np
 import safe_tube_env  # noqa: F401
 from safe_tube_env.control.mpc import MPCConfig, TubeMPC
 from safe_tube_env.provenance import with_provenance
+from safe_tube_env.shield.candidate import StepSolver
+from safe_tube_env.shield.types import FreeRegion
 from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
-from safe_tube_env.wrappers import safety_filter as sf
 
 COMPONENTS = (
     "prediction",
@@ -141,13 +142,20 @@ def main() -> None:
     load_start = os.getloadavg()[0]
 
     problems: list[tuple[Any, ...]] = []
-    orig = sf.SafetyFilter._solve
+    orig = StepSolver.solve
 
-    def recording(self: Any, mpc: Any, x: Any, x_ref: Any, X_c: Any, W: Any, target: Any) -> Any:
-        problems.append((self.mpc_config, x.copy(), x_ref.copy(), X_c, W, target))
-        return orig(self, mpc, x, x_ref, X_c, W, target)
+    def recording(
+        self: StepSolver,
+        x_ref: Any,
+        target: Any = None,
+        terminal: bool = False,
+        region: Any = None,
+    ) -> Any:
+        X_c = self.region if region is None else region
+        problems.append((self.setup.mpc, self.x.copy(), x_ref.copy(), X_c, self.W, target))
+        return orig(self, x_ref, target, terminal, region)
 
-    sf.SafetyFilter._solve = recording  # type: ignore[method-assign]
+    StepSolver.solve = recording  # type: ignore[method-assign]
     times: dict[str, list[float]] = {k: [] for k in COMPONENTS}
     statuses: dict[str, int] = {}
     for scen in ("overtake", "intersection", "curve"):
@@ -163,7 +171,7 @@ def main() -> None:
                     times[c].append(1e3 * float(sh["timings"].get(c, 0.0)))
                 if term or trunc:
                     break
-    sf.SafetyFilter._solve = orig  # type: ignore[method-assign]
+    StepSolver.solve = orig  # type: ignore[method-assign]
     hw = highway_fast_step_ms(args.highway_steps)
 
     lines = [
@@ -223,7 +231,7 @@ def main() -> None:
             m.reset()
             u_ref = inputs_from_states(x_ref, mcfg.dt, mcfg.wheelbase)
             u_ref = np.clip(u_ref, mcfg.u_lo, mcfg.u_hi)
-            if isinstance(X_c, sf.FreeRegion):
+            if isinstance(X_c, FreeRegion):
                 sol = m.solve(
                     x,
                     x_ref,

@@ -39,8 +39,8 @@ from numpy.typing import NDArray
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.evaluation import code_fingerprint
+from safe_tube_env.shield import BACKUP_MODES
 from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
-from safe_tube_env.wrappers.safety_filter import BACKUP_MODES
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
@@ -76,7 +76,7 @@ def run(
     """Run the soak loop and return its record (samples, counts, timings, exceptions).
 
     ``accelerating_backups`` is :attr:`ShieldConfig.accelerating_backups` (one of
-    :data:`~safe_tube_env.wrappers.safety_filter.BACKUP_MODES`).
+    :data:`~safe_tube_env.shield.BACKUP_MODES`).
     """
     import tracemalloc
 

@@ -1,7 +1,7 @@
 """How far the env's traffic heads away from its lane: the evidence for ``LANE_HEADING_ERROR``.
 
 The shield's short-term prediction bounds a lane-matched car's heading by its lane's heading
-plus/minus ``lane_heading_error`` (``safe_tube_env.wrappers.safety_filter.LANE_HEADING_ERROR``),
+plus/minus ``lane_heading_error`` (``safe_tube_env.shield.LANE_HEADING_ERROR``),
 a traffic-model assumption like ``LANE_YAW_RATE``. This script measures the true quantity: for
 every car (standing ones too) at every step, ``|wrap(theta - theta_lane(s))|`` with ``s``
 the arc length of its true position on the lane the perception matches it to (the env's
@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.evaluation import code_fingerprint
-from safe_tube_env.wrappers.safety_filter import LANE_HEADING_ERROR
+from safe_tube_env.shield import LANE_HEADING_ERROR
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

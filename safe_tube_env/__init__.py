@@ -1,12 +1,12 @@
 """safe_tube_env: safe planning and control under uncertainty for self-driving.
 
-The package registers the Gymnasium environments ``SafeTube-v0`` (pass ``scenario=...``) and the per-scenario ids ``SafeTube-Overtake-v0``,
-``SafeTube-Intersection-v0``, ``SafeTube-Curve-v0`` and ``SafeTube-Random-v0``;
-``gymnasium.make("SafeTube-v0", scenario="commonroad", scenario_file=PATH)`` replays a
-CommonRoad scenario file (``docs/commonroad.md``).
-with Gymnasium when Gymnasium is imported (at once if it already is): importing the package does
-not import Gymnasium, so the core math modules (dynamics, geometry, prediction, planning,
-learning, control) and the shield core :mod:`safe_tube_env.shield` load without it.
+The package registers the Gymnasium environments ``SafeTube-v0`` (pass ``scenario=...``) and
+the per-scenario ids ``SafeTube-Overtake-v0``, ``SafeTube-Intersection-v0``,
+``SafeTube-Curve-v0`` and ``SafeTube-Random-v0`` with Gymnasium when Gymnasium is imported (at
+once if it already is); ``gymnasium.make("SafeTube-v0", scenario="commonroad",
+scenario_file=PATH)`` replays a CommonRoad scenario file (``docs/commonroad.md``). Importing the
+package does not import Gymnasium, so the core math modules (dynamics, geometry, prediction,
+planning, learning, control) and the shield core :mod:`safe_tube_env.shield` load without it.
 
 Docstrings cite the design document as "DESIGN §N": its section N, in ``docs/design.md``.
 """

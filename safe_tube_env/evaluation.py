@@ -196,8 +196,8 @@ class _PlannerOracle:
     robust = False
 
     def __init__(self, env: Any) -> None:
-        from safe_tube_env.wrappers import ShieldConfig
         from safe_tube_env.shield import SafetyFilter
+        from safe_tube_env.wrappers import ShieldConfig
 
         base = env.unwrapped
         self.env = env

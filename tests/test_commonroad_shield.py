@@ -10,8 +10,8 @@ import numpy as np
 import safe_tube_env  # noqa: F401
 from safe_tube_env.envs.commonroad_scenario import RECORDED_TRAFFIC_PREDICTION, load_commonroad
 from safe_tube_env.envs.commonroad_traffic import COMFORT_BRAKE, collision_at_fault
+from safe_tube_env.shield import ShieldConfig
 from safe_tube_env.wrappers import TubeMPCShield
-from safe_tube_env.wrappers.safety_filter import ShieldConfig
 
 DATA = Path(__file__).parent / "data" / "commonroad"
 THROTTLE = np.array([1.0, 0.0], dtype=np.float32)

@@ -20,6 +20,7 @@ was, and asserts the implication for every case.
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -28,12 +29,24 @@ import pytest
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import TubeMPCAgent
 from safe_tube_env.control.lqr import heading_frame
+from safe_tube_env.control.mpc import NominalMPC, TubeMPC, TubeSet
+from safe_tube_env.shield.candidate import StepSolver, continuation_reference
+from safe_tube_env.shield.region import continuation_region
+from safe_tube_env.shield.types import Continuation, FreeRegion
 from safe_tube_env.wrappers import ShieldConfig
 
 N_SAMPLES = 4  # next states per recorded step
 
 
-def _row_violation(mpc, x_next, cont, region, r_ref, u_ref, rng_xi):
+def _row_violation(
+    mpc: TubeMPC | NominalMPC,
+    x_next: np.ndarray,
+    cont: Continuation,
+    region: FreeRegion,
+    r_ref: np.ndarray,
+    u_ref: np.ndarray,
+    rng_xi: Any,
+) -> float:
     """Max violation of the continuation QP's rows by the argument's explicit candidate.
 
     The rows are those of the problem (footprint in the region, speed, heading, inputs, and
@@ -46,6 +59,7 @@ def _row_violation(mpc, x_next, cont, region, r_ref, u_ref, rng_xi):
     n_c = int(region.face_steps.any(axis=0).sum())
     n_rows = (N + 1) * (n_c + 4)
     ts = cont.solution.tube
+    assert ts is not None
     m = ts.G_init.shape[1]
     # xi of the new state in the held tube (frame of the continuation's reference start)
     T0 = heading_frame(float(r_ref[0, 3]))
@@ -68,7 +82,9 @@ def _row_violation(mpc, x_next, cont, region, r_ref, u_ref, rng_xi):
     )
 
 
-def _end_admissible(mpc, cont_region, r_end, ts):
+def _end_admissible(
+    mpc: TubeMPC | NominalMPC, cont_region: FreeRegion, r_end: np.ndarray, ts: TubeSet
+) -> bool:
     """Whether the extended reference end meets the last step's rows (tightened), exactly."""
     from safe_tube_env.control.mpc import tighten_constraints
 
@@ -84,7 +100,7 @@ def _end_admissible(mpc, cont_region, r_end, ts):
 
 
 @pytest.mark.parametrize(("scenario", "seed"), [("curve", 3), ("overtake", 5), ("intersection", 4)])
-def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed):
+def test_continuation_is_feasible_after_any_admissible_next_state(scenario: str, seed: int) -> None:
     env = gym.make("SafeTube-v0", scenario=scenario, noise="paper")
     obs, info = env.reset(seed=seed)
     agent = TubeMPCAgent(env, ShieldConfig(backup_check=False))
@@ -93,22 +109,27 @@ def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed
     cases = admissible = checked_steps = 0
     for _ in range(200):
         action, _ = agent.predict(obs)
-        cont = filt._cont
+        cont = filt.state.continuation
         if cont is not None:
             checked_steps += 1
-            mpc = filt._mpc
-            saved_plan, saved_now = copy.deepcopy(mpc._plan), filt._now
-            filt._now = cont.time + filt.dt
-            r_ref, u_ref = filt._continuation_reference(info["perception"])
-            region = filt._continuation_region(cont.region)
+            mpc = filt.solvers()[0]
+            saved_plan = copy.deepcopy(mpc._plan)
+            continued = continuation_reference(
+                filt.setup, info["perception"], cont, filt.state.plan, cont.time + filt.dt
+            )
+            assert continued is not None
+            r_ref, u_ref = continued
+            region = continuation_region(cont.region, cont.region, mpc.config.horizon)
             ts = cont.solution.tube
+            assert ts is not None
             T0 = heading_frame(float(r_ref[0, 3]))
             m = ts.G_init.shape[1]
             end_ok = _end_admissible(mpc, region, r_ref[-1], ts)
             for j in range(N_SAMPLES):
                 xi = rng.choice([-1.0, 1.0], size=m) if j % 2 == 0 else rng.uniform(-1, 1, m)
                 x_next = cont.solution.xbar[1] + T0.T @ (ts.Z_local.center + ts.G_init @ xi)
-                sol = filt._solve_in(mpc, x_next, r_ref, u_ref, region, None, None, ts, shift=False)
+                solver = StepSolver(filt.setup, mpc, x_next, None, region, cont.time + filt.dt, {})
+                sol, _ = solver.solve_in(r_ref, u_ref, region, None, None, ts, shift=False)
                 viol = _row_violation(mpc, x_next, cont, region, r_ref, u_ref, xi)
                 cases += 1
                 if end_ok:
@@ -116,8 +137,7 @@ def test_continuation_is_feasible_after_any_admissible_next_state(scenario, seed
                     # to the tolerance the solver's previous answer was accepted with
                     assert viol <= 1e-6, f"candidate violates a row by {viol:.2e}"
                     assert sol.status == "ok", "continuation QP infeasible after a feasible step"
-            mpc._plan, filt._now = saved_plan, saved_now
-            filt._solved.clear()
+            mpc._plan = saved_plan
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             break

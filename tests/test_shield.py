@@ -22,6 +22,25 @@ from safe_tube_env.perception import PerceivedObstacle, Perception
 from safe_tube_env.planning.frenet_planner import emergency_stop_plan
 from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.prediction import predict
+from safe_tube_env.shield.backups import (
+    backup_occupancy,
+    brake_in_lane_input,
+    braking_config,
+    frenet_state,
+    tail_is_clear,
+)
+from safe_tube_env.shield.candidate import StepSolver
+from safe_tube_env.shield.region import (
+    OffroadCache,
+    footprint_points,
+    iris_region,
+    iris_time_edges,
+    nominal_heading_state,
+    reference,
+)
+from safe_tube_env.shield.rules import continued_maneuver
+from safe_tube_env.shield.state import CommittedBackup
+from safe_tube_env.shield.types import FreeRegion
 from safe_tube_env.wrappers import SafetyFilter, ShieldConfig, TubeMPCShield
 
 
@@ -233,6 +252,21 @@ def _filter(**changes: Any) -> SafetyFilter:
     )
 
 
+def _solve(
+    filt: SafetyFilter,
+    mpc: Any,
+    x: np.ndarray,
+    x_ref: np.ndarray,
+    region: HPolytope | FreeRegion,
+    W: DisturbanceBound,
+    target: np.ndarray | None,
+) -> Any:
+    """The filter's plan or backup tracking solve (no terminal set) in ``region``."""
+    if isinstance(region, HPolytope):
+        region = FreeRegion.everywhere(region, filt.mpc_config.horizon)
+    return StepSolver(filt.setup, mpc, x, W, region, 0.0, {}).solve(x_ref, target)[0]
+
+
 def test_backup_may_not_come_to_rest_in_a_crossing_cars_path() -> None:
     """The crossing car arrives ~6.5 s from now, after the 4 s planning horizon. Where full
     throttle has a braking backup that stops inside the crossing lane, it is accepted without
@@ -275,7 +309,7 @@ def test_backup_check_keeps_rss_distance_to_a_leader_that_may_brake() -> None:
 
 def test_reference_resampling_matches_the_numpy_formula() -> None:
     """The compiled resampling against np.unwrap / np.interp and the explicit rate limit."""
-    from safe_tube_env.wrappers.safety_filter import _resample_reference
+    from safe_tube_env.shield.region import resample_reference as _resample_reference
 
     rng = np.random.default_rng(0)
     for _ in range(200):
@@ -320,7 +354,7 @@ def test_pass_then_brake_backup_clears_a_crossing_before_the_car_arrives() -> No
         filt = _filter()
         res = filt.project(per, full)
         assert res.status == "ok" and res.u[0] > 0.0
-        assert filt._backup_brake_time > per.time + filt.dt  # a keep-speed phase
+        assert filt.state.backup.brake_time > per.time + filt.dt  # a keep-speed phase
         backup = res.backup
         assert backup is not None
         for t in np.arange(backup.t0, backup.t_end, 0.01):
@@ -356,8 +390,8 @@ def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> No
                 continue
             found += 1
             assert res.u[0] > 0.0
-            assert filt._backup_cruise_accel > 0.0
-            assert filt._backup_brake_time > per.time + filt.dt
+            assert filt.state.backup.cruise_accel > 0.0
+            assert filt.state.backup.brake_time > per.time + filt.dt
             backup = res.backup
             assert backup is not None
             v = backup.states[:, 2]
@@ -368,7 +402,7 @@ def test_accelerating_backup_clears_a_crossing_that_keeping_speed_cannot() -> No
                 assert not polygons_overlap(rect, _crossing_car_footprint(float(cross_y), t))
             full_stack = _filter(accelerating_backups="policy", oracle_W=W)
             full_stack.project(per, None)
-            assert not full_stack._accel_backups and full_stack._backup_cruise_accel == 0.0
+            assert full_stack.state.backup.cruise_accel == 0.0
     assert found >= 2
 
 
@@ -388,12 +422,12 @@ def test_lost_pass_is_continued_where_braking_at_the_limit_stops_in_the_path() -
     (y = -50 m): braking now would come to rest in the crossing lane, so the filter commits a
     keep-speed-then-brake pass. One step later the car is perceived nearer (a new
     perception), so that the pass no longer verifies. The last resort's choice
-    (``_continue_pass``, against the planning occupancy of the new perception) is checked
-    against the car's own motion (10 m/s along its lane, sampled every 10 ms) over a sweep of
-    its new position: wherever the pass is continued, braking at the actuator limit would be
-    hit by the car and the continued pass (the new committed backup, still keeping speed)
-    never is. From 38 m, where braking at the limit stops 5 m short of the lane, it is never
-    continued."""
+    (:func:`~safe_tube_env.shield.rules.continued_maneuver`, against the planning occupancy of
+    the new perception) is checked against the car's own motion (10 m/s along its lane, sampled
+    every 10 ms) over a sweep of its new position: wherever the pass is continued, braking at
+    the actuator limit would be hit by the car and the continued pass (the new committed
+    backup, still keeping speed) never is. From 38 m, where braking at the limit stops 5 m
+    short of the lane, it is never continued."""
     full = np.array([3.0, 0.0])
     road = _crossing_perception(0.0, -50.0).road
     filt = _filter()
@@ -405,7 +439,7 @@ def test_lost_pass_is_continued_where_braking_at_the_limit_stops_in_the_path() -
         reference_speed=15.0,
     )
     first = filt.project(start, full)
-    assert first.status == "ok" and filt._backup_brake_time > 0.5  # a pass is committed
+    assert first.status == "ok" and filt.state.backup.brake_time > 0.5  # a pass is committed
     dt = filt.dt
     ego = np.array([44.0 + 6.0 * dt, 0.0, 6.0 + first.u[0] * dt, 0.0])
     small = np.array([0.01, 0.01, 0.02, 0.005])
@@ -428,17 +462,22 @@ def test_lost_pass_is_continued_where_braking_at_the_limit_stops_in_the_path() -
             )
             assert limit_hit == (ego_x == 44.0)
             g = copy.deepcopy(filt)
-            mpc, _, _ = g._lazy()
+            mpc, _, _ = g.solvers()
             occ = predict(per.obstacles, cfg.horizon, cfg.dt, g.prediction_config)
-            out = g._continue_pass(per, mpc, x0, x0, X_c, W, occ, 0.3)
+            region = FreeRegion.everywhere(X_c, g.mpc_config.horizon)
+            solver = StepSolver(g.setup, mpc, x0, W, region, per.time, {})
+            st = g.state
+            out = continued_maneuver(
+                g.setup, per, solver, x0, 0.0, occ, st.backup, 0.3, st.a_brake, st.backup.lane_d
+            )
             if out is None:
                 continue
-            kept, why = out
+            kept, _, committed, why = out
             assert why == "braking at the limit would stop in the predicted path"
             continued += 1
             assert limit_hit  # the last resort's braking would have been hit
             assert kept.status == "infeasible" and kept.u[0] > -6.0
-            backup = g._backup
+            backup = committed.trajectory
             assert backup is not None and backup.t0 == pytest.approx(2.0 * dt)
             assert np.all(np.abs(np.diff(backup.states[:5, 2])) < 1e-9)  # still keeping speed
             for t in np.arange(backup.t0, backup.t_end, 0.01):
@@ -466,7 +505,7 @@ def test_iris_windows_beyond_the_horizon_give_one_region() -> None:
     per = Perception(np.array([30.0, 0.0, 14.0, 0.0]), (car,), road, 0.0, reference_speed=15.0)
     for windows, n_windows in (((0.25, 1.0), 1), ((), 1), ((0.1,), 2)):
         filt = _filter(iris_windows=windows)
-        assert len(filt._iris_windows()) - 1 == n_windows
+        assert len(iris_time_edges(filt.setup)) - 1 == n_windows
         res = filt.project(per, np.array([0.0, 0.0]))
         assert res.iris_face_steps is not None
         assert res.iris_face_steps.all() == (n_windows == 1)
@@ -493,12 +532,16 @@ def test_backup_tail_beyond_the_horizon_is_checked_soundly() -> None:
         car = PerceivedObstacle(np.array([90.0, y0, 10.0, np.pi / 2]), 5.0, 2.0, lane)
         per = Perception(np.array([0.0, 0.0, 25.0, 0.0]), (car,), road, 0.0, reference_speed=25.0)
         filt = _filter()
-        filt._a_brake = brake
         cfg = filt.planner_config
-        filt._backup_occupancy(per, predict(per.obstacles, cfg.horizon, cfg.dt))
-        plan = emergency_stop_plan(filt._frenet(per, per.ego), road, filt._braking_config(brake))
+        occ = predict(per.obstacles, cfg.horizon, cfg.dt)
+        check = backup_occupancy(
+            filt.setup, per, occ, CommittedBackup(), brake, filt.state.a_pass, False
+        )
+        plan = emergency_stop_plan(
+            frenet_state(per, per.ego), road, braking_config(filt.config.planner, brake)
+        )
         assert plan.s_dot[-1] > 5.0  # still moving at the horizon's end
-        verdict = filt._tail_is_clear(per, plan, margin)
+        verdict = tail_is_clear(filt.setup, per, check, plan, margin, brake)
         t_a = filt.dt + float(plan.t[-1])
         v_end, s_end = float(plan.s_dot[-1]), float(plan.s[-1])
         hit = False
@@ -507,7 +550,7 @@ def test_backup_tail_beyond_the_horizon_is_checked_soundly() -> None:
             size = (5.0 + 2 * margin, 2.0 + 2 * margin)
             rect = rectangle_corners(np.array([s, plan.d[-1]]), 0.0, *size)
             at = [t_a + tau]
-            polys = envelope_polygons(filt._backup_obstacles, at, at, filt._envelope)
+            polys = envelope_polygons(check.kept, at, at, filt.setup.envelope)
             hit |= any(polygons_overlap(rect, q) for q in polys[0])
         assert not (verdict and hit)
         caught += int(hit)
@@ -521,7 +564,7 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
     heading the tube QP is infeasible; from the heading moved by the smallest admissible shift
     it is solved."""
     filt = _filter()
-    mpc, planner, _ = filt._lazy()
+    mpc, planner, _ = filt.solvers()
     W = DisturbanceBound(
         np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
     )
@@ -532,19 +575,19 @@ def test_plan_and_reference_start_at_the_tube_nominal_heading() -> None:
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
     h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
     assert abs(c) > g + h  # the heading range of Z is out of reach of |theta error| <= h
-    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
+    x_nom, _ = nominal_heading_state(filt.setup, per, x, mpc, W)
     shift = float(x_nom[3] - x[3])
     assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
     assert abs(shift) < abs(c)  # the smallest shift, not the whole centre
     # an unbiased W leaves a car heading along the road alone
     W0 = DisturbanceBound(-np.abs(W.hi), np.abs(W.hi))
-    assert np.array_equal(filt._nominal_heading_state(per, x, mpc, W0)[0], x)
+    assert np.array_equal(nominal_heading_state(filt.setup, per, x, mpc, W0)[0], x)
     region = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
     status = {}
     for name, start in (("perceived", x), ("nominal", x_nom)):
-        plan = planner.plan(filt._frenet(per, start), None, road, reference_speed=10.7)
-        x_ref = filt._reference(plan.t, plan.states(), start)
-        status[name] = filt._solve(mpc, x, x_ref, region, W, None).status
+        plan = planner.plan(frenet_state(per, start), None, road, reference_speed=10.7)
+        x_ref = reference(filt.setup, plan.t, plan.states(), start)
+        status[name] = _solve(filt, mpc, x, x_ref, region, W, None).status
     assert status == {"perceived": "infeasible", "nominal": "ok"}
 
 
@@ -567,24 +610,26 @@ def test_standing_near_the_shoulder_the_reference_starts_along_the_road() -> Non
     filt = _filter()
     assert filt.mpc_config.recovery_speed == 0.0
     recovering = TubeMPC(dc_replace(filt.mpc_config, recovery_speed=1.0))
-    mpc, planner, _ = filt._lazy()
+    mpc, planner, _ = filt.solvers()
     Z = mpc.tube(0.0, 0.08, W).Z_local
     c, g = float(Z.center[3]), float(np.abs(Z.generators[3]).sum())
     h = float(filt.mpc_config.nominal_heading_error)  # type: ignore[arg-type]
-    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
+    x_nom, _ = nominal_heading_state(filt.setup, per, x, mpc, W)
     shift = float(x_nom[3] - x[3])
     assert -(c + g) - h < shift < -(c - g) + h and np.array_equal(x_nom[:3], x[:3])
     assert 0.0 <= x_nom[3] < x[3]  # toward the road's heading 0, not past it
     occ = predict((), 4.0, 0.1, filt.prediction_config)
     status = {}
     for name, start in (("perceived", x), ("toward the road", x_nom)):
-        plan = planner.plan(filt._frenet(per, start), occ, road, reference_speed=15.0)
-        x_ref = filt._reference(plan.t, plan.states(), start)
-        required = np.concatenate((x_ref[1:4, :2], filt._footprint_points(per, mpc, x_ref, W)))
-        X_c, _ = filt._iris_region(per, occ, required)
-        status[name] = filt._solve(mpc, x, x_ref, X_c, W, np.array([2.0, 0.0])).status
+        plan = planner.plan(frenet_state(per, start), occ, road, reference_speed=15.0)
+        x_ref = reference(filt.setup, plan.t, plan.states(), start)
+        required = np.concatenate(
+            (x_ref[1:4, :2], footprint_points(filt.setup, per, mpc, x_ref, W))
+        )
+        X_c, _ = iris_region(filt.setup, per, occ, required, OffroadCache())
+        status[name] = _solve(filt, mpc, x, x_ref, X_c, W, np.array([2.0, 0.0])).status
         if name == "perceived":
-            assert filt._solve(recovering, x, x_ref, X_c, W, np.array([2.0, 0.0])).status == "ok"
+            assert _solve(filt, recovering, x, x_ref, X_c, W, np.array([2.0, 0.0])).status == "ok"
     assert status == {"perceived": "infeasible", "toward the road": "ok"}
 
 
@@ -603,29 +648,33 @@ def test_iris_region_keeps_the_lane_ahead_for_the_horizon() -> None:
         np.array([-0.0154, 0.0656, -0.0273, -0.0042]), np.array([-0.0032, 0.0813, 0.0053, 0.0042])
     )
     filt = _filter()
-    mpc, _, _ = filt._lazy()
+    mpc, _, _ = filt.solvers()
     cfg_p = filt.planner_config
     occ = predict(per.obstacles, cfg_p.horizon, cfg_p.dt, filt.prediction_config)
-    x_nom, _ = filt._nominal_heading_state(per, x, mpc, W)
-    brake = emergency_stop_plan(filt._frenet(per, x_nom), road, filt._braking_config(-4.0))
-    x_ref = filt._reference(brake.t, brake.states(), x_nom)
-    pts = filt._footprint_points(per, mpc, x_ref, W)
+    x_nom, _ = nominal_heading_state(filt.setup, per, x, mpc, W)
+    brake = emergency_stop_plan(
+        frenet_state(per, x_nom), road, braking_config(filt.config.planner, -4.0)
+    )
+    x_ref = reference(filt.setup, brake.t, brake.states(), x_nom)
+    pts = footprint_points(filt.setup, per, mpc, x_ref, W)
     assert pts.shape == (12, 2)
     status = {}
     for windows in ((), (0.1,)):
         filt = _filter(iris_windows=windows)
         for name, req in (("step 0 only", pts[:8]), ("step 0 and N", pts)):
-            region, iris_status = filt._iris_region(per, occ, np.concatenate((x_ref[1:4, :2], req)))
+            region, iris_status = iris_region(
+                filt.setup, per, occ, np.concatenate((x_ref[1:4, :2], req)), OffroadCache()
+            )
             assert iris_status == "ok"
             P = region.polytope  # all faces: the IRIS polygon
             inside = bool(np.all(P.A @ pts.T <= P.b[:, None] + 1e-9))
-            status[windows, name] = (inside, filt._solve(mpc, x, x_ref, region, W, None).status)
+            status[windows, name] = (inside, _solve(filt, mpc, x, x_ref, region, W, None).status)
     for windows in ((), (0.1,)):  # one region, and the default time windows
         inside, solved = status[windows, "step 0 only"]
         assert not inside and solved != "ok"
         assert status[windows, "step 0 and N"] == (True, "ok")
     big = HPolytope.from_box(x[:2] - 50.0, x[:2] + 50.0)
-    assert filt._solve(mpc, x, x_ref, big, W, None).status == "ok"
+    assert _solve(filt, mpc, x, x_ref, big, W, None).status == "ok"
 
 
 def test_iris_region_keeps_the_cars_own_footprint() -> None:
@@ -637,9 +686,9 @@ def test_iris_region_keeps_the_cars_own_footprint() -> None:
     per = Perception(np.array([9.0, -0.5, 0.0, 0.1]), (parked,), road, 0.0, reference_speed=15.0)
     filt = _filter()
     res = filt.project(per, np.array([0.0, 0.0]))
-    mpc, _, _ = filt._lazy()
+    mpc, _, _ = filt.solvers()
     assert res.x_ref is not None and res.W is not None
-    pts = filt._footprint_points(per, mpc, res.x_ref, res.W)
+    pts = footprint_points(filt.setup, per, mpc, res.x_ref, res.W)
     assert np.all(res.iris_A @ pts.T <= res.iris_b[:, None] + 1e-9)
     assert res.mpc is not None and res.mpc.status == "ok"
 
@@ -653,25 +702,24 @@ def test_last_resort_braking_steers_on_the_bias_corrected_heading() -> None:
     from safe_tube_env.dynamics import KinematicBicycle
 
     filt = _filter()
-    mpc, _, _ = filt._lazy()
+    mpc, _, _ = filt.solvers()
     W = DisturbanceBound(
         np.array([-0.003, 0.036, -0.047, -0.0047]), np.array([0.011, 0.0515, 0.027, 0.0041])
     )
     road = Road(ReferenceLine([Segment(300.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
     x0 = np.array([20.0, 0.0, 10.7, 0.0])
-    _, c = filt._nominal_heading_state(Perception(x0, (), road, 0.0, 10.7), x0, mpc, W)
+    _, c = nominal_heading_state(filt.setup, Perception(x0, (), road, 0.0, 10.7), x0, mpc, W)
     implied_b = -0.5 * (W.lo[1] + W.hi[1]) / (10.7 * 0.05)
     assert c == pytest.approx(implied_b, abs=0.005) and c < -0.05
     model = KinematicBicycle(2.5)
     drift = {}
     for name, bias_estimate in (("corrected", c), ("perceived", 0.0)):
-        filt._heading_bias = bias_estimate
         x = x0.copy()
         for _ in range(200):
             seen = x + np.array([0.0, 0.0, 0.0, c])  # the perceived state, heading biased by c
-            x = model.step(
-                x, filt._braking_input(Perception(seen, (), road, 0.0, 10.7), seen), 0.05
-            )
+            per = Perception(seen, (), road, 0.0, 10.7)
+            u = brake_in_lane_input(filt.setup, per, seen, bias_estimate, None)
+            x = model.step(x, u, 0.05)
             if x[2] <= 0.0:
                 break
         assert x[2] == pytest.approx(0.0, abs=1e-9)  # it braked to a stop
@@ -700,21 +748,22 @@ def test_last_resort_braking_holds_the_lane_of_the_last_verified_backup() -> Non
     x_prev = np.array([34.0, 0.5, 15.0, 0.05])
     res = filt.project(Perception(x_prev, (slow_car(-1.0),), road, -1.0, 15.0), np.zeros(2))
     assert res.status == "ok"
-    assert filt._safe_lane_d is not None and abs(filt._safe_lane_d) < 1.0
+    lane_d = filt.state.backup.lane_d
+    assert lane_d is not None and abs(lane_d) < 1.0
     x0 = np.array([47.0, 2.2, 15.0, 0.0])
     res = filt.project(Perception(x0, (slow_car(0.0),), road, 0.0, 15.0), np.array([0.0, 0.1]))
     assert res.status == "infeasible" and res.u[0] == -6.0
     assert res.u[1] < 0.0  # it steers back toward its own lane
     model = KinematicBicycle(2.5)
     hit = {}
-    for name, safe_d in (("last verified backup's lane", filt._safe_lane_d), ("nearest", None)):
-        filt._safe_lane_d = safe_d
-        filt._heading_bias = 0.0
+    for name, safe_d in (("last verified backup's lane", lane_d), ("nearest", None)):
         x, hit[name] = x0.copy(), False
         for k in range(80):
             t = k * 0.05
             car = slow_car(t)
-            u = filt._braking_input(Perception(x, (car,), road, t, 15.0), x)
+            u = brake_in_lane_input(
+                filt.setup, Perception(x, (car,), road, t, 15.0), x, 0.0, safe_d
+            )
             ego_box = rectangle_corners(x[:2], float(x[3]), 5.0, 2.0)
             car_box = rectangle_corners(car.state[:2], 0.0, 5.0, 2.0)
             hit[name] = hit[name] or bool(polygons_overlap(ego_box, car_box))
@@ -809,5 +858,6 @@ def test_a_follower_in_the_next_lane_is_checked_one_directly_behind_is_not() -> 
         per = Perception(np.array([50.0, 0.0, 7.5, 0.0]), (f,), road, 0.0, reference_speed=12.0)
         filt = _filter()
         occ = predict(per.obstacles, cfg.horizon, cfg.dt, filt.prediction_config)
-        filt._backup_occupancy(per, occ)
-        assert filt._backup_obstacles.n == kept
+        st = filt.state
+        check = backup_occupancy(filt.setup, per, occ, st.backup, st.a_brake, st.a_pass, False)
+        assert check.kept.n == kept

@@ -42,6 +42,7 @@ more, so that a collision only postponed also fails.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -51,15 +52,14 @@ from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.envs import traffic
-from safe_tube_env.learning import GPConfig
+from safe_tube_env.shield import SHIELD_GP
 from safe_tube_env.wrappers import ShieldConfig, TubeMPCShield
-from safe_tube_env.wrappers.safety_filter import _GP_DEFAULTS
 
 DATA = Path(__file__).parent / "data" / "shield_known_failures.json"
 RECORD: dict[str, Any] = json.loads(DATA.read_text())
 RECORDED_DESIGN: dict[str, Any] = {
     # the recording shields' GP: conformal level 0.99 per output
-    "gp": GPConfig(**{**_GP_DEFAULTS, "calibration_level": 0.99}),
+    "gp": replace(SHIELD_GP, calibration_level=0.99),
     "plan_continuity": False,
     "lane_change_backups": False,
     "hold_beside_in_lane": False,

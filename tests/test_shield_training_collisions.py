@@ -15,8 +15,8 @@ the robust MPC's footprint constraint no longer fits the road, so neither the pa
 re-planned continuation could be tracked; the shield braked at the limit, committed that braking
 as its backup and so lost the pass, and the braking stopped the car in the crossing car's path
 (a collision at 4.6 m/s). Now the last resort continues the pass: when the backup cannot be
-tracked it first tries the continuation (:meth:`SafetyFilter._continue_pass
-<safe_tube_env.wrappers.safety_filter.SafetyFilter._continue_pass>`), and a continuation the MPC
+tracked it first tries the continuation (the ``continue_maneuver`` rule,
+:func:`safe_tube_env.shield.rules.continued_maneuver`), and a continuation the MPC
 cannot track is driven with the maneuver's acceleration and the last resort's lane-holding
 steering, unverified like the braking it replaces (``ShieldConfig.untrackable_continuation``,
 on by default). The replays still collide without it (the control runs below), also with
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +36,13 @@ from replay_actions import step_actions
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents.sb3 import make_env
-from safe_tube_env.learning import GPConfig
+from safe_tube_env.shield import SHIELD_GP, replace_config
 from safe_tube_env.wrappers import ShieldConfig
-from safe_tube_env.wrappers.safety_filter import _GP_DEFAULTS, replace_config
 
 DATA = Path(__file__).parent / "data" / "shield_training_collisions.json"
-RECORDED_MANEUVERS = {
+RECORDED_MANEUVERS: dict[str, Any] = {
     # the recording shields' GP: conformal level 0.99 per output
-    "gp": GPConfig(**{**_GP_DEFAULTS, "calibration_level": 0.99}),
+    "gp": replace(SHIELD_GP, calibration_level=0.99),
     "plan_continuity": False,
     "lane_change_backups": False,
     "hold_beside_in_lane": False,
@@ -62,7 +62,7 @@ EXTRA_STEPS = 60
 collision)."""
 
 
-def _replay(episode: dict[str, Any], **changes: bool) -> tuple[str | None, float]:
+def _replay(episode: dict[str, Any], **changes: Any) -> tuple[str | None, float]:
     """(failure, its time or the last step's in s) of the episode replayed through the shield.
 
     ``failure`` is ``"collision"``, ``"offroad"`` or None (see :func:`step_actions`).

@@ -241,17 +241,13 @@ def backup_occupancy(
         lane_held = np.flatnonzero(beside[occ_rows])
         if len(lane_held):
             k = np.arange(n_short)
-            env_short = envelope_polygons(
-                prep, (k + 1) * occ.dt, (k + 2) * occ.dt, setup.envelope
-            )
+            env_short = envelope_polygons(prep, (k + 1) * occ.dt, (k + 2) * occ.dt, setup.envelope)
             cols = (lane_held[:, None] * m + np.arange(m)[None, :]).reshape(-1)
             poly[:n_short, cols] = env_short[:, cols]
     if len(occ_keep) and K > n_short:
         k = np.arange(n_short, K)
         # shifted index k covers [(k + 1) dt_p, (k + 2) dt_p] after the perception time
-        poly[n_short:] = envelope_polygons(
-            prep, (k + 1) * occ.dt, (k + 2) * occ.dt, setup.envelope
-        )
+        poly[n_short:] = envelope_polygons(prep, (k + 1) * occ.dt, (k + 2) * occ.dt, setup.envelope)
     occupancy = Occupancy(
         polygons=poly,
         times=occ.times,

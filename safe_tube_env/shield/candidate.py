@@ -71,8 +71,8 @@ class StepSolver:
     mpc : TubeMPC or NominalMPC
     x : ndarray, shape (4,)
         The perceived (clamped) state.
-    W : DisturbanceBound
-        The step's disturbance box.
+    W : DisturbanceBound or None
+        The step's disturbance box (``None``: only :meth:`solve_in` with its own W).
     region : FreeRegion
         The step's IRIS region.
     now : float
@@ -86,7 +86,7 @@ class StepSolver:
         setup: Setup,
         mpc: TubeMPC | NominalMPC,
         x: FloatArray,
-        W: DisturbanceBound,
+        W: DisturbanceBound | None,
         region: FreeRegion,
         now: float,
         timings: dict[str, float],

@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.control.mpc import NominalMPC, TubeMPC
+from safe_tube_env.control.mpc import MPCConfig, NominalMPC, TubeMPC
 from safe_tube_env.learning import DisturbanceBound, DisturbanceGP, state_residual
 from safe_tube_env.perception import Perception
-from safe_tube_env.planning import FrenetPlanner
-from safe_tube_env.prediction import Occupancy, predict
+from safe_tube_env.planning import FrenetPlanner, PlannerConfig
+from safe_tube_env.prediction import Occupancy, PredictionConfig, predict
 from safe_tube_env.shield.backups import (
     backup_occupancy,
     brake_in_lane_input,
@@ -98,24 +98,22 @@ class SafetyFilter:
         self.state = self._fresh_state()
 
     @property
-    def mpc_config(self) -> Any:
+    def mpc_config(self) -> MPCConfig:
         """The MPC configuration the filter runs with (:meth:`ShieldConfig.mpc_config`)."""
         return self.setup.mpc
 
     @property
-    def planner_config(self) -> Any:
+    def planner_config(self) -> PlannerConfig:
         """The planner configuration the filter runs with (:meth:`ShieldConfig.planner_config`)."""
         return self.setup.planner
 
     @property
-    def prediction_config(self) -> Any:
+    def prediction_config(self) -> PredictionConfig:
         """The obstacle model the filter runs with (:meth:`ShieldConfig.prediction_config`)."""
         return self.setup.prediction
 
     def _fresh_state(self) -> ShieldState:
-        return ShieldState(
-            a_brake=0.9 * float(self.u_low[0]), a_pass=0.9 * float(self.u_high[0])
-        )
+        return ShieldState(a_brake=0.9 * float(self.u_low[0]), a_pass=0.9 * float(self.u_high[0]))
 
     def reset(self) -> None:
         """Forget the episode: GP window, warm starts, plans and the committed backup."""
@@ -178,13 +176,17 @@ class SafetyFilter:
         timings["gp"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        occ = predict(perception.obstacles, setup.planner.horizon, setup.planner.dt, setup.prediction)
+        occ = predict(
+            perception.obstacles, setup.planner.horizon, setup.planner.dt, setup.prediction
+        )
         timings["prediction"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
         terminal = self.config.recursive_feasibility and self.config.robust and target is None
         cont_ref = (
-            continuation_reference(setup, perception, state.continuation, state.plan, perception.time)
+            continuation_reference(
+                setup, perception, state.continuation, state.plan, perception.time
+            )
             if terminal
             else None
         )
@@ -201,7 +203,9 @@ class SafetyFilter:
         except ValueError as err:  # seed in an obstacle: no certificate can be built
             timings["iris"] = time.perf_counter() - t0
             decision = self._region_failed(perception, x, ps, f"iris: {err}")
-            return self._finish(decision, perception, x, ps, target, invalid, occ, W, timings, t_start)
+            return self._finish(
+                decision, perception, x, ps, target, invalid, occ, W, timings, t_start
+            )
         timings["iris"] = time.perf_counter() - t0
 
         solver = StepSolver(setup, mpc, x, W, region, float(perception.time), timings)

@@ -65,6 +65,7 @@ __all__ = [
     "accept",
     "brake_in_lane",
     "continue_maneuver",
+    "continued_maneuver",
     "decide",
     "plan_rescue",
     "track_backup",
@@ -323,7 +324,10 @@ def plan_rescue(ctx: StepContext) -> Decision | None:
     )
     if found is None:
         return None
-    reason = "candidate refused and the committed backup lost; tracking the plan (its backup is verified)"
+    reason = (
+        "candidate refused and the committed backup lost; tracking the plan "
+        "(its backup is verified)"
+    )
     return ctx.decision(
         "plan_rescue", "fallback", reason, alt, x_ref, found, brake_limits=(a_brake, a_pass)
     )
@@ -333,11 +337,9 @@ def continue_maneuver(ctx: StepContext) -> Decision | None:
     """Continue the committed maneuver, unverified, where braking at the limit is worse.
 
     Applies when no backup verifies, or (``untrackable_continuation``) the verified one cannot
-    be tracked, and :func:`~safe_tube_env.shield.backups.continuation_plan` prefers continuing.
-    The MPC tracks the continued maneuver; if it cannot, the maneuver's acceleration with the
-    lane-holding steering is applied (``untrackable_continuation``), or the rule does not apply.
+    be tracked, and :func:`continued_maneuver` continues it.
     """
-    setup, cfg = ctx.setup, ctx.setup.config
+    cfg = ctx.setup.config
     rv = ctx.reverification
     if rv.verified:
         if not (cfg.untrackable_continuation and ctx.untrackable()):
@@ -345,33 +347,78 @@ def continue_maneuver(ctx: StepContext) -> Decision | None:
         why_lost = "backup not trackable"
     else:
         why_lost = "no verified backup"
-    found = continuation_plan(
-        setup, ctx.perception, ctx.x, ctx.occ, ctx.backup, ctx.margin, ctx.check.a_brake
+    found = continued_maneuver(
+        ctx.setup,
+        ctx.perception,
+        ctx.solver,
+        ctx.x_nom,
+        ctx.heading_bias,
+        ctx.occ,
+        ctx.backup,
+        ctx.margin,
+        ctx.check.a_brake,
+        rv.lane_d,
     )
+    if found is None:
+        return None
+    sol, x_ref, backup, why = found
+    reason = f"{why_lost}: continuing the committed maneuver ({why})"
+    return ctx.decision("continue_maneuver", "infeasible", reason, sol, x_ref, backup)
+
+
+def continued_maneuver(
+    setup: Setup,
+    perception: Perception,
+    solver: StepSolver,
+    x_nom: FloatArray,
+    heading_bias: float,
+    occ: Occupancy,
+    backup: CommittedBackup,
+    margin: float,
+    a_brake: float,
+    lane_d: float | None,
+) -> tuple[MPCSolution, FloatArray, CommittedBackup, str] | None:
+    """The committed maneuver continued from the perceived state ``solver.x``, or ``None``.
+
+    :func:`~safe_tube_env.shield.backups.continuation_plan` decides whether continuing is better
+    than braking at the limit (against the planning occupancy ``occ``, with the footprint
+    ``margin``, m, and the backups' deceleration ``a_brake``, m/s²). The MPC tracks the continued
+    maneuver (reference from ``x_nom``); if it cannot, the maneuver's acceleration with the
+    lane-holding steering (``heading_bias`` rad, lane ``lane_d`` m) is applied with
+    ``untrackable_continuation``, else ``None``.
+
+    Returns
+    -------
+    tuple or None
+        The solution (status ``infeasible``, its ``u`` the input to apply), its reference
+        (N + 1, 4), the backup to commit (the continued maneuver, from ``t + dt``) and why the
+        maneuver is continued.
+    """
+    cfg = setup.config
+    x = solver.x
+    found = continuation_plan(setup, perception, x, occ, backup, margin, a_brake)
     if found is None:
         return None
     cont, why, cruise = found
     states = cont.states()
     t_rel = cfg.planner.dt * np.arange(len(states), dtype=np.float64)
-    x_ref = reference(setup, t_rel, states, ctx.x_nom)
-    sol = ctx.solver.track(x_ref)
+    x_ref = reference(setup, t_rel, states, x_nom)
+    sol = solver.track(x_ref)
     if sol.status != "ok":
         if not cfg.untrackable_continuation:
             return None
         # the MPC cannot track it (its tube's footprint leaves the road, say): the maneuver's
         # acceleration with the lane-holding steering, unverified
-        a0 = ctx.backup.cruise_accel if cruise > 0.0 else ctx.check.a_brake
-        u = brake_in_lane_input(setup, ctx.perception, ctx.x, ctx.heading_bias, rv.lane_d, a0)
+        a0 = backup.cruise_accel if cruise > 0.0 else a_brake
+        u = brake_in_lane_input(setup, perception, x, heading_bias, lane_d, a0)
         sol = replace(sol, u=u)
-    backup = replace(
-        ctx.backup,
-        trajectory=shifted(setup, ctx.perception.time, states),
-        a_brake=ctx.check.a_brake,
-        lane_d=rv.lane_d,
+    committed = replace(
+        backup,
+        trajectory=shifted(setup, perception.time, states),
+        a_brake=a_brake,
+        lane_d=lane_d,
     )
-    reason = f"{why_lost}: continuing the committed maneuver ({why})"
-    sol = replace(sol, status="infeasible")
-    return ctx.decision("continue_maneuver", "infeasible", reason, sol, x_ref, backup)
+    return replace(sol, status="infeasible"), x_ref, committed, why
 
 
 def brake_in_lane(ctx: StepContext) -> Decision:

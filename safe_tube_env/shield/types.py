@@ -152,7 +152,8 @@ class FreeRegion:
     face_steps : ndarray of bool, shape (N + 1, f)
         Face ``j`` constrains MPC step ``k`` where ``face_steps[k, j]``: step ``k``'s region,
         the intersection of its active faces, is clear of the obstacles over the step's
-        sampling interval ``[t_k - dt, t_k + dt]`` (:func:`~safe_tube_env.shield.region.iris_region`).
+        sampling interval ``[t_k - dt, t_k + dt]``
+        (:func:`~safe_tube_env.shield.region.iris_region`).
     """
 
     polytope: HPolytope

@@ -1,13 +1,6 @@
 """The safety shields ``TubeMPCShield`` (SafeTube-v0) and ``HighwayEnvShield`` (highway-env's own
 envs), Gymnasium wrappers over the pure ``SafetyFilter``, and the safe-RL step adapter."""
 
-from safe_tube_env.wrappers.episode_recorder import EpisodeRecorder, replay_episode
-from safe_tube_env.wrappers.highway_env_shield import (
-    SUPPORTED_ENVS,
-    HighwayEnvShield,
-    HighwayShieldConfig,
-)
-from safe_tube_env.wrappers.safe_rl import SafetyGymnasiumStep, safety_gymnasium_step
 from safe_tube_env.shield import (
     Certificate,
     FilterResult,
@@ -15,6 +8,13 @@ from safe_tube_env.shield import (
     ShieldConfig,
     Trajectory,
 )
+from safe_tube_env.wrappers.episode_recorder import EpisodeRecorder, replay_episode
+from safe_tube_env.wrappers.highway_env_shield import (
+    SUPPORTED_ENVS,
+    HighwayEnvShield,
+    HighwayShieldConfig,
+)
+from safe_tube_env.wrappers.safe_rl import SafetyGymnasiumStep, safety_gymnasium_step
 from safe_tube_env.wrappers.shield import TubeMPCShield, draw_certificate
 
 __all__ = [

@@ -13,7 +13,7 @@ policy_frequency`` simulation frames (15 frames of 1/15 s on ``intersection-v1``
 ``highway-fast-v0``). A shield that checked the command once per decision would certify only the
 first frame. This wrapper therefore steps highway-env's simulation frame by frame itself and
 shields *every frame* while holding the policy's command: the pure
-:class:`~safe_tube_env.wrappers.safety_filter.SafetyFilter` runs at the frame period
+:class:`~safe_tube_env.shield.SafetyFilter` runs at the frame period
 ``dt = 1 / simulation_frequency`` on the perception of that frame, so its certificate (the tube
 inside the IRIS region over the MPC horizon, and the verified backup beyond it) is renewed every
 frame until the next decision. The policy still decides at ``policy_frequency``; its observation,
@@ -67,8 +67,8 @@ from numpy.typing import NDArray
 from safe_tube_env.learning import state_residual
 from safe_tube_env.perception import Perception
 from safe_tube_env.prediction import PredictionConfig
-from safe_tube_env.wrappers.highway_env_perception import HighwayPerception
 from safe_tube_env.shield import FilterResult, SafetyFilter, ShieldConfig
+from safe_tube_env.wrappers.highway_env_perception import HighwayPerception
 
 FloatArray = NDArray[np.float64]
 

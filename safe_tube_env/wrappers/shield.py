@@ -1,7 +1,7 @@
 """``TubeMPCShield``: a Gymnasium wrapper that projects any policy's command into the safe set.
 
 The wrapper reads ``info["perception"]`` of the last step (never the true state), asks the pure
-:class:`~safe_tube_env.wrappers.safety_filter.SafetyFilter` for the safe command, steps the env with
+:class:`~safe_tube_env.shield.SafetyFilter` for the safe command, steps the env with
 it, and reports what it did in ``info["shield"]`` (DESIGN §4)::
 
     env = TubeMPCShield(gym.make("SafeTube-v0", scenario="intersection"))
@@ -75,7 +75,7 @@ class TubeMPCShield(gym.utils.RecordConstructorArgs, gym.Wrapper[Any, Any, Any, 
     ``info["shield"]`` holds ``u_policy`` (NaN for an invalid action) and ``u_applied``
     (physical), ``intervened``, ``correction`` (``|u_applied - u_policy|`` in normalized units),
     ``status``, ``reason``, ``invalid_action``, ``solve_time_s``, ``timings`` and the step's
-    ``certificate`` (a :class:`~safe_tube_env.wrappers.safety_filter.Certificate`: IRIS ``A, b``,
+    ``certificate`` (a :class:`~safe_tube_env.shield.Certificate`: IRIS ``A, b``,
     the tube cross-section ``Z``, the nominal plan ``xbar`` and the ``W`` used). Every array in
     it has the same shape at every step, so Gymnasium's vector envs can batch it. With
     ``config.correction_penalty > 0`` the reward is reduced by that weight times
