@@ -95,8 +95,6 @@ class ShieldState:
         90 % of what the MPC last could command with its tube.
     continuation : Continuation or None
         The last accepted plan-tracking solve with the terminal set.
-    continued : int
-        Steps solved by the continuation in this episode.
     ego : ndarray, shape (4,), or None
         The last finite perceived ego state.
     ego_time : float
@@ -115,7 +113,6 @@ class ShieldState:
     step: int = 0
     backup: CommittedBackup = field(default_factory=CommittedBackup)
     continuation: Continuation | None = None
-    continued: int = 0
     ego: FloatArray | None = None
     ego_time: float = -np.inf
     obstacles: dict[int, ObstacleMemory] = field(default_factory=dict)

@@ -1,0 +1,101 @@
+"""The shield core package: its imports, its configuration and its decision ladder."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safe_tube_env.control.mpc import MPCConfig
+from safe_tube_env.shield import (
+    LADDER,
+    RULE_NAMES,
+    MPCOptions,
+    SafetyFilter,
+    ShieldConfig,
+    replace_config,
+)
+from safe_tube_env.shield.rules import RULES
+
+HEAVY = ("gymnasium", "highway_env", "torch", "stable_baselines3")
+
+
+def test_importing_the_shield_core_loads_no_gym_rl_or_highway_package() -> None:
+    """In a fresh interpreter, ``import safe_tube_env.shield`` (and building and resetting a
+    filter) leaves none of gymnasium, highway-env, torch, stable-baselines3 in ``sys.modules``;
+    importing gymnasium afterwards still registers the package's envs."""
+    code = (
+        "import json, sys\n"
+        "import safe_tube_env.shield as s\n"
+        "f = s.SafetyFilter(s.ShieldConfig(), 0.05, 2.5, [-6.0, -0.5], [3.0, 0.5])\n"
+        "f.reset()\n"
+        f"loaded = [m for m in {HEAVY!r} if m in sys.modules]\n"
+        "import gymnasium\n"
+        "from gymnasium.envs.registration import registry\n"
+        "print(json.dumps({'loaded': loaded, 'registered': 'SafeTube-v0' in registry}))\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+        cwd=root,
+        env=env,
+    )
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report == {"loaded": [], "registered": True}
+
+
+def test_the_defaults_are_the_settings_that_run() -> None:
+    """The MPC, planner and prediction configurations the filter runs with are the ones the
+    configuration resolves to, and the default MPC options are the shield's settings."""
+    cfg = ShieldConfig()
+    filt = SafetyFilter(cfg, 0.05, 2.5, np.array([-6.0, -0.5]), np.array([3.0, 0.5]))
+    mpc = filt.mpc_config
+    assert mpc == cfg.mpc_config(0.05, 2.5, [-6.0, -0.5], [3.0, 0.5])
+    assert (mpc.W_frame, mpc.w_quantum_ratio, mpc.speed_quantum) == ("heading", 1.25, 1.0)
+    assert (mpc.v_floor, mpc.nominal_heading_error, mpc.lookahead_time) == (8.0, 0.05, 0.5)
+    assert (mpc.a_min, mpc.a_max, mpc.delta_max, mpc.dt, mpc.wheelbase) == (
+        -6.0,
+        3.0,
+        0.5,
+        0.05,
+        2.5,
+    )
+    assert mpc.perception_error == (0.2, 0.2) and mpc.perception_heading_error == 0.1
+    assert (filt.planner_config.a_min, filt.planner_config.a_max) == (-5.4, 2.7)
+    pred = filt.prediction_config
+    assert pred.state_uncertainty == cfg.sensor_accuracy
+    assert (pred.lane_yaw_rate, pred.lane_heading_error) == (0.25, 0.06)
+    full = MPCConfig(horizon=7)
+    assert ShieldConfig(mpc=full).mpc_config(0.05, 2.5, [-6.0, -0.5], [3.0, 0.5]) is full
+
+
+def test_invalid_choices_are_refused_with_the_valid_ones_named() -> None:
+    with pytest.raises(ValueError, match=r"ladder must name each of \('accept'"):
+        ShieldConfig(ladder=("accept", "brake_in_lane"))
+    with pytest.raises(ValueError, match="'brake_in_lane' last"):
+        ShieldConfig(ladder=tuple(reversed(LADDER)))
+    with pytest.raises(ValueError, match=r"W_frame must be one of \('heading', 'global'\)"):
+        MPCOptions(W_frame="body")
+    with pytest.raises(ValueError, match="accelerating_backups must be one of"):
+        ShieldConfig(accelerating_backups="sometimes")
+    with pytest.raises(ValueError, match="unknown ShieldConfig fields"):
+        replace_config(ShieldConfig(), plan_resque=False)
+    with pytest.raises(ValueError, match=r"planner_accel_fraction must be in \(0, 1\]"):
+        ShieldConfig(planner_accel_fraction=1.5)
+    assert {f.name for f in fields(ShieldConfig)} >= {"ladder", "mpc", "planner_accel_fraction"}
+
+
+def test_every_rule_is_on_the_default_ladder_in_order() -> None:
+    assert tuple(RULES) == RULE_NAMES == LADDER
+    assert LADDER[-1] == "brake_in_lane"
