@@ -69,6 +69,9 @@ class Perception:
         Ego footprint, m.
     reference_speed : float or None
         The mission's desired speed, m/s (``None``: the road's speed limit).
+    sensor_range : float or None
+        Range of the perception, m: every car whose centre is within it is perceived
+        (``None``: not stated). The shield holds a car that vanishes well inside it as occluded.
     """
 
     ego: FloatArray
@@ -78,6 +81,7 @@ class Perception:
     ego_length: float = 5.0
     ego_width: float = 2.0
     reference_speed: float | None = None
+    sensor_range: float | None = None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Perception):
@@ -89,6 +93,7 @@ class Perception:
             and self.time == other.time
             and (self.ego_length, self.ego_width) == (other.ego_length, other.ego_width)
             and self.reference_speed == other.reference_speed
+            and self.sensor_range == other.sensor_range
         )
 
     __hash__ = None  # type: ignore[assignment]

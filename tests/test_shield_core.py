@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from safe_tube_env.control.mpc import MPCConfig
+from safe_tube_env.perception import PerceivedObstacle, Perception
+from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.shield import (
     LADDER,
     RULE_NAMES,
@@ -99,3 +101,50 @@ def test_invalid_choices_are_refused_with_the_valid_ones_named() -> None:
 def test_every_rule_is_on_the_default_ladder_in_order() -> None:
     assert tuple(RULES) == RULE_NAMES == LADDER
     assert LADDER[-1] == "brake_in_lane"
+
+
+def _leader(t: float, gap: float) -> Perception:
+    """Ego at 10 m/s on a straight road, a leader ``gap`` m ahead at 10 m/s, time ``t`` s."""
+    road = Road(ReferenceLine([Segment(400.0)]), lane_offsets=(0.0, 4.0), shoulder=1.0)
+    lead = PerceivedObstacle(
+        np.array([50.0 + gap + 10.0 * t, 0.0, 10.0, 0.0]), 5.0, 2.0, road.reference
+    )
+    ego = np.array([50.0 + 10.0 * t, 0.0, 10.0, 0.0])
+    return Perception(ego, (lead,), road, t, reference_speed=15.0)
+
+
+@pytest.mark.parametrize(
+    ("ladder", "rule", "reason"),
+    [
+        (LADDER, "track_backup", "tracking the backup"),
+        (
+            ("accept", "plan_rescue", "track_backup", "continue_maneuver", "brake_in_lane"),
+            "plan_rescue",
+            "candidate refused; tracking the plan",
+        ),
+    ],
+)
+def test_the_ladder_order_decides_and_only_the_winner_is_committed(
+    ladder: tuple[str, ...], rule: str, reason: str
+) -> None:
+    """A leader 22 m ahead: a coasting step is accepted and its backup committed; full throttle
+    next is refused, and both the committed backup and the plan rescue would verify. The first
+    of them on the ladder decides; the committed backup is that decision's, and the certificate's
+    solution is the one whose input is applied."""
+    filt = SafetyFilter(
+        ShieldConfig(ladder=ladder), 0.05, 2.5, np.array([-6.0, -0.5]), np.array([3.0, 0.5])
+    )
+    first = filt.project(_leader(0.0, 22.0), np.array([0.0, 0.0]))
+    assert (first.status, first.rule) == ("ok", "accept")
+    committed = filt.state.backup
+    res = filt.project(_leader(0.05, 22.0), np.array([3.0, 0.0]))
+    assert (res.status, res.rule) == ("fallback", rule) and reason in res.reason
+    assert res.mpc is not None and np.array_equal(res.mpc.u, res.u)
+    backup = filt.state.backup
+    assert backup.trajectory is res.backup and backup.trajectory is not None
+    assert backup.trajectory.t0 == pytest.approx(0.1)
+    if rule == "track_backup":  # the same maneuver, one step on
+        assert (backup.brake_time, backup.lateral) == (committed.brake_time, committed.lateral)
+    else:  # the rescue's own backup, from its nominal next state
+        assert res.mpc.xbar is not None
+        np.testing.assert_allclose(backup.trajectory.states[0, :2], res.mpc.xbar[1, :2])

@@ -442,7 +442,7 @@ class SafetyCallback(BaseCallback):
         if c.shielded_steps:
             rec("safety/intervention_rate", c.intervention_rate)
             rec("safety/mean_correction", c.mean_correction)
-            for status in ("ok", "fallback", "infeasible"):
+            for status in ("ok", "fallback", "infeasible", "fault"):
                 rec(f"safety/status_{status}", c.statuses.get(status, 0) / c.shielded_steps)
 
     def _on_rollout_end(self) -> None:

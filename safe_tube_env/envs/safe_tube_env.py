@@ -574,6 +574,7 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             ego_length=self.config.ego_length,
             ego_width=self.config.ego_width,
             reference_speed=self._spec.reference_speed,
+            sensor_range=float(self.config.sensor_range),
         )
 
     def _observation(self, p: Perception) -> NDArray[np.float32]:

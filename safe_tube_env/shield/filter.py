@@ -29,6 +29,7 @@ commands, never the true state.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -43,9 +44,11 @@ from safe_tube_env.shield.backups import (
     backup_occupancy,
     brake_in_lane_input,
     brake_limits,
+    braking_backup,
 )
 from safe_tube_env.shield.candidate import StepSolver, continuation_reference, solve_candidate
 from safe_tube_env.shield.config import BACKUP_MODES, ShieldConfig
+from safe_tube_env.shield.faults import ObstacleCheck, ego_estimate, held_occupancy, track_obstacles
 from safe_tube_env.shield.plan import PlanStep, plan_step
 from safe_tube_env.shield.region import (
     OffroadCache,
@@ -55,7 +58,7 @@ from safe_tube_env.shield.region import (
     tube_corners,
 )
 from safe_tube_env.shield.rules import StepContext, decide
-from safe_tube_env.shield.state import ShieldState
+from safe_tube_env.shield.state import CommittedBackup, ShieldState
 from safe_tube_env.shield.types import Decision, FilterResult, Setup
 
 FloatArray = NDArray[np.float64]
@@ -165,10 +168,36 @@ class SafetyFilter:
         """
         t_start = time.perf_counter()
         timings: dict[str, float] = {}
+        target, invalid = self._policy_command(u_policy)
+        if not bool(np.all(np.isfinite(np.asarray(perception.ego, dtype=float)))):
+            x_est, decision = self._ego_fault(perception)
+            return self._finish(decision, x_est, None, target, invalid, timings, t_start)
+        x = self._ego_state(perception)
+        seen = track_obstacles(self.setup, perception, self.state.tracks)
+        self.state.tracks = seen.tracks
+        try:
+            decision, step = self._decide(seen, x, target, timings)
+        except Exception as err:  # a solver failure is a decision too (faults module)
+            decision, step = self._solver_fault(seen.perception, x, err), None
+        if seen.reason:
+            why = f"{decision.status}: {decision.reason}" if decision.reason else decision.status
+            decision = replace(decision, status="fault", reason=f"perception: {seen.reason}; {why}")
+        result = self._finish(decision, x, step, target, invalid, timings, t_start)
+        n_fresh = len(seen.fresh)
+        result.held_obstacles = tuple(range(n_fresh, n_fresh + len(seen.held)))
+        return result
+
+    def _decide(
+        self,
+        seen: ObstacleCheck,
+        x: FloatArray,
+        target: FloatArray | None,
+        timings: dict[str, float],
+    ) -> tuple[Decision, Step]:
+        """Steps 1-6 of the module docstring: the decision of the step, and what it ran on."""
         mpc, planner, gp = self.solvers()
         setup, state = self.setup, self.state
-        x = self._ego_state(perception)
-        target, invalid = self._policy_command(u_policy)
+        perception = seen.perception
         accelerating = self._mode_on(self.config.accelerating_backups, target)
 
         t0 = time.perf_counter()
@@ -176,9 +205,9 @@ class SafetyFilter:
         timings["gp"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        occ = predict(
-            perception.obstacles, setup.planner.horizon, setup.planner.dt, setup.prediction
-        )
+        horizon, dt_p = setup.planner.horizon, setup.planner.dt
+        occ = predict(seen.fresh, horizon, dt_p, setup.prediction)
+        occ = held_occupancy(setup, occ, seen.held, float(perception.time))
         timings["prediction"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -193,6 +222,7 @@ class SafetyFilter:
         cont_start = None if cont_ref is None else cont_ref[0][0]
         ps = plan_step(setup, planner, mpc, perception, x, W, occ, state, cont_start)
         timings["planning"] = time.perf_counter() - t0
+        step = Step(ps, occ, W)
         plan_t = ps.plan.t + (ps.plan_time - perception.time)
         x_ref = reference(setup, plan_t, ps.plan.states(), ps.x_nom)
 
@@ -202,10 +232,7 @@ class SafetyFilter:
             region, iris_status = iris_region(setup, perception, occ, required, self._offroad)
         except ValueError as err:  # seed in an obstacle: no certificate can be built
             timings["iris"] = time.perf_counter() - t0
-            decision = self._region_failed(perception, x, ps, f"iris: {err}")
-            return self._finish(
-                decision, perception, x, ps, target, invalid, occ, W, timings, t_start
-            )
+            return self._region_failed(perception, x, ps, f"iris: {err}"), step
         timings["iris"] = time.perf_counter() - t0
 
         solver = StepSolver(setup, mpc, x, W, region, float(perception.time), timings)
@@ -236,7 +263,7 @@ class SafetyFilter:
         decision = decide(ctx, self.config.ladder)
         timings["backup"] = time.perf_counter() - t0
         state.prev_theta_ref = float(candidate.x_ref[0, 3])
-        return self._finish(decision, perception, x, ps, target, invalid, occ, W, timings, t_start)
+        return decision, step
 
     # ------------------------------------------------------------------ stages
     def _ego_state(self, perception: Perception) -> FloatArray:
@@ -347,23 +374,77 @@ class SafetyFilter:
             backup=st.backup,
         )
 
+    def _ego_fault(self, perception: Perception) -> tuple[FloatArray, Decision]:
+        """Braking in lane from the last good ego estimate (the perceived ego is not finite).
+
+        The estimate is :func:`~safe_tube_env.shield.faults.ego_estimate`; without one (a fault
+        on the first step) the car brakes straight at the actuator limit. The braking is
+        committed as the backup, and the next step learns no GP residual from the estimate.
+        """
+        st, setup = self.state, self.setup
+        x_est = ego_estimate(setup, st)
+        if x_est is None:
+            u = np.clip(np.array([setup.u_low[0], 0.0]), setup.u_low, setup.u_high)
+            reason = "perception: ego state not finite, no earlier estimate: braking straight"
+            x_used, backup = np.full(4, np.nan), st.backup
+        else:
+            u = brake_in_lane_input(setup, perception, x_est, st.heading_bias, st.backup.lane_d)
+            reason = "perception: ego state not finite: braking in lane from the last estimate"
+            x_used, backup = x_est, braking_backup(setup, perception, x_est, st.backup.lane_d)
+        return x_used, self._fault_decision("ego_fault", reason, u, backup)
+
+    def _solver_fault(self, perception: Perception, x: FloatArray, err: Exception) -> Decision:
+        """Braking in lane from the perceived state when a solver raised.
+
+        The MPC's plan memory is cleared (a solve was interrupted); the braking is committed as
+        the backup.
+        """
+        st, setup = self.state, self.setup
+        if self._mpc is not None:
+            self._mpc.reset()
+        u = brake_in_lane_input(setup, perception, x, st.heading_bias, st.backup.lane_d)
+        backup = braking_backup(setup, perception, x, st.backup.lane_d)
+        reason = f"solver: {type(err).__name__}: {err}: braking in lane"
+        return self._fault_decision("solver_fault", reason, u, backup)
+
+    @staticmethod
+    def _fault_decision(rule: str, reason: str, u: FloatArray, backup: CommittedBackup) -> Decision:
+        return Decision(
+            rule=rule,
+            status="fault",
+            reason=reason,
+            u=u,
+            solution=None,
+            region=None,
+            x_ref=None,
+            backup=backup,
+        )
+
     def _finish(
         self,
         decision: Decision,
-        perception: Perception,
         x: FloatArray,
-        ps: PlanStep,
+        step: Step | None,
         target: FloatArray | None,
         invalid: bool,
-        occ: Occupancy,
-        W: DisturbanceBound,
         timings: dict[str, float],
         t_start: float,
     ) -> FilterResult:
-        """Commit the applied decision to the episode state; the step's result."""
+        """Commit the applied decision to the episode state; the step's result.
+
+        ``step`` is ``None`` for a fault decision made before the step's plan and prediction
+        (the plan is kept, nothing is learnt from the step).
+        """
         st = self.state
-        st.plan, st.plan_time = ps.plan, ps.plan_time
-        st.prev_x, st.prev_u = x, decision.u
+        if step is not None:
+            st.plan, st.plan_time = step.plan.plan, step.plan.plan_time
+            st.heading_bias = step.plan.heading_bias
+        if decision.solution is None and decision.rule != "region_failed":
+            st.prev_theta_ref = float(x[3]) if np.isfinite(x[3]) else st.prev_theta_ref
+        finite = bool(np.all(np.isfinite(x)))
+        st.prev_x = x if finite and decision.rule != "ego_fault" else None
+        st.prev_u = decision.u
+        st.ego = x if finite else st.ego
         st.step += 1
         st.backup = decision.backup
         st.continuation = decision.continuation
@@ -371,6 +452,7 @@ class SafetyFilter:
             st.a_brake, st.a_pass = decision.brake_limits
         timings["total"] = time.perf_counter() - t_start
         region = decision.region
+        W = None if step is None else step.W
         result = FilterResult(
             u=decision.u,
             u_policy=target,
@@ -379,9 +461,9 @@ class SafetyFilter:
             invalid_action=invalid,
             timings=timings,
             mpc=decision.solution,
-            plan=ps.plan,
+            plan=st.plan,
             backup=st.backup.trajectory,
-            occupancy=occ,
+            occupancy=None if step is None else step.occupancy,
             W=W if (self.config.robust or region is None) else None,
             x_ref=decision.x_ref,
             rule=decision.rule,
@@ -391,3 +473,12 @@ class SafetyFilter:
             result.iris_b = region.polytope.b
             result.iris_face_steps = region.face_steps
         return result
+
+
+@dataclass(frozen=True)
+class Step:
+    """What a step's decision ran on: its plan, prediction (fresh and held obstacles) and W."""
+
+    plan: PlanStep
+    occupancy: Occupancy
+    W: DisturbanceBound

@@ -324,10 +324,13 @@ def plan_rescue(ctx: StepContext) -> Decision | None:
     )
     if found is None:
         return None
-    reason = (
-        "candidate refused and the committed backup lost; tracking the plan "
-        "(its backup is verified)"
-    )
+    if not ctx.reverification.verified or ctx.untrackable():
+        reason = (
+            "candidate refused and the committed backup lost; tracking the plan "
+            "(its backup is verified)"
+        )
+    else:  # tried before the committed backup (``ladder``)
+        reason = "candidate refused; tracking the plan (its backup is verified)"
     return ctx.decision(
         "plan_rescue", "fallback", reason, alt, x_ref, found, brake_limits=(a_brake, a_pass)
     )

@@ -20,7 +20,7 @@ from safe_tube_env.shield.types import Continuation, Trajectory
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["CommittedBackup", "ObstacleMemory", "ShieldState"]
+__all__ = ["CommittedBackup", "ObstacleTrack", "ShieldState"]
 
 
 @dataclass(frozen=True)
@@ -57,13 +57,13 @@ class CommittedBackup:
 
 
 @dataclass(frozen=True)
-class ObstacleMemory:
+class ObstacleTrack:
     """The last good perception of one obstacle.
 
     Attributes
     ----------
     obstacle : PerceivedObstacle
-        Its last finite perceived state and size.
+        Its last finite perceived state, size and lane.
     time : float
         Perception time of that state, s.
     """
@@ -95,12 +95,12 @@ class ShieldState:
         90 % of what the MPC last could command with its tube.
     continuation : Continuation or None
         The last accepted plan-tracking solve with the terminal set.
+    heading_bias : float
+        Heading centre of the last step's tube, rad.
     ego : ndarray, shape (4,), or None
-        The last finite perceived ego state.
-    ego_time : float
-        Its perception time, s.
-    obstacles : dict
-        The last good perception of each obstacle, by its index in the perception.
+        The last ego state the filter used: perceived, or estimated on an ego fault.
+    tracks : tuple of ObstacleTrack
+        The last good perception of each obstacle perceived or held on the last step.
     """
 
     a_brake: float
@@ -113,6 +113,6 @@ class ShieldState:
     step: int = 0
     backup: CommittedBackup = field(default_factory=CommittedBackup)
     continuation: Continuation | None = None
+    heading_bias: float = 0.0
     ego: FloatArray | None = None
-    ego_time: float = -np.inf
-    obstacles: dict[int, ObstacleMemory] = field(default_factory=dict)
+    tracks: tuple[ObstacleTrack, ...] = ()

@@ -309,6 +309,9 @@ class FilterResult:
         The reference the applied MPC solution tracked (its ``x_ref[0, 3]`` is the frame of W).
     rule : str
         The ladder rule (or pre-ladder decision) that made the step's decision.
+    held_obstacles : tuple of int
+        Obstacle indices in ``occupancy`` of the obstacles replaced by their last good
+        perception (:mod:`safe_tube_env.shield.faults`); their sets are grown over the gap.
     """
 
     u: FloatArray
@@ -327,6 +330,7 @@ class FilterResult:
     W: DisturbanceBound | None = None
     x_ref: FloatArray | None = None
     rule: str = ""
+    held_obstacles: tuple[int, ...] = ()
 
     def certificate(self) -> Certificate:
         """The step's certificate: IRIS region, tube cross-section, nominal plan and W."""

@@ -121,7 +121,7 @@ def highway_shield_defaults() -> ShieldConfig:
 
 
 _CONFIG_HINT = 'config={"action": {"type": "ContinuousAction"}}'
-_STATUS_RANK = {"ok": 0, "fallback": 1, "infeasible": 2}
+_STATUS_RANK = {"ok": 0, "fallback": 1, "infeasible": 2, "fault": 3}
 
 
 @dataclass(frozen=True)
