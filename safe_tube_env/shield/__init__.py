@@ -10,7 +10,8 @@ Modules: :mod:`~safe_tube_env.shield.config` (:class:`ShieldConfig`),
 :mod:`~safe_tube_env.shield.state` (the episode state), :mod:`~safe_tube_env.shield.plan`
 (the Frenet plan step), :mod:`~safe_tube_env.shield.region` (reference, tube extent, IRIS),
 :mod:`~safe_tube_env.shield.candidate` (the MPC solves), :mod:`~safe_tube_env.shield.backups`
-(backups and their verification), :mod:`~safe_tube_env.shield.rules` (the decision ladder),
+(backups and their verification), :mod:`~safe_tube_env.shield.faults` (faults of the
+perception), :mod:`~safe_tube_env.shield.rules` (the decision ladder),
 :mod:`~safe_tube_env.shield.filter` (one step, top to bottom).
 """
 
