@@ -15,7 +15,7 @@ Statuses of a step (:data:`STATUSES`, DESIGN §4-§5):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +28,9 @@ from safe_tube_env.learning import DisturbanceBound
 from safe_tube_env.planning import Plan, PlannerConfig
 from safe_tube_env.prediction import Occupancy, PredictionConfig
 from safe_tube_env.shield.config import ShieldConfig
+
+if TYPE_CHECKING:  # the state module builds on these types
+    from safe_tube_env.shield.state import CommittedBackup
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -228,7 +231,7 @@ class Decision:
     solution: MPCSolution | None
     region: FreeRegion | None
     x_ref: FloatArray | None
-    backup: Any
+    backup: CommittedBackup
     continuation: Continuation | None = None
     brake_limits: tuple[float, float] | None = None
 
