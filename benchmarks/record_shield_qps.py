@@ -27,7 +27,8 @@ import numpy as np
 import qpsolvers
 
 import safe_tube_env  # noqa: F401
-from safe_tube_env.control import mpc as mpc_mod
+from safe_tube_env.control.lqr import heading_frame
+from safe_tube_env.control.mpc import NominalMPC, TubeMPC
 from safe_tube_env.control.qp import QPWorkspace, solve_qp
 from safe_tube_env.evaluation import code_fingerprint, provenance
 from safe_tube_env.wrappers import TubeMPCShield
@@ -38,12 +39,12 @@ FIELDS = ("P", "q", "G", "h", "lb", "ub", "M", "c")
 def record(steps: int, seeds: int) -> list[dict[str, np.ndarray]]:
     """Every DAQP-solved shield QP of the scripted run, with its input map."""
     out: list[dict[str, np.ndarray]] = []
-    orig = mpc_mod._LTVMPC._extract
+    orig = TubeMPC._extract
 
     def extract(self: Any, z: Any, x0: Any, xr: Any, ur: Any, ts: Any, *rest: Any) -> Any:
         sol = orig(self, z, x0, xr, ur, ts, *rest)
         ws = self._ws
-        T0 = mpc_mod.heading_frame(xr[0, 3])
+        T0 = heading_frame(xr[0, 3])
         K = ts.lqr.K_loc @ T0
         E0 = np.zeros((2, ws.n_var))
         E0[:, :2] = np.eye(2)
@@ -66,7 +67,8 @@ def record(steps: int, seeds: int) -> list[dict[str, np.ndarray]]:
         )
         return sol
 
-    mpc_mod._LTVMPC._extract = extract  # type: ignore[method-assign,assignment]
+    for cls in (NominalMPC, TubeMPC):
+        cls._extract = extract  # type: ignore[method-assign,assignment]
     try:
         for scen in ("overtake", "intersection", "curve"):
             for seed in range(seeds):
@@ -79,7 +81,8 @@ def record(steps: int, seeds: int) -> list[dict[str, np.ndarray]]:
                         break
                 env.close()
     finally:
-        mpc_mod._LTVMPC._extract = orig  # type: ignore[method-assign]
+        for cls in (NominalMPC, TubeMPC):
+            del cls._extract  # the inherited method again
     return out
 
 

@@ -20,7 +20,7 @@ from safe_tube_env.control import (
     inputs_from_states,
     tighten_constraints,
 )
-from safe_tube_env.control.mpc import _generator_support_kernel
+from safe_tube_env.control.mpc.kernels import generator_support_kernel
 from safe_tube_env.control.qp import solve_qp
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.geometry import HPolytope, Zonotope
@@ -430,14 +430,14 @@ def test_heading_frame_w_gives_the_tube_of_the_unrotated_box() -> None:
 def test_geometric_w_grid_rounds_outward_and_reuses_the_tube() -> None:
     """The geometric W grid rounds lo down and hi up (the cached tube is for a superset, within
     the ratio), and W boxes that differ by a few percent share one cached tube."""
-    from safe_tube_env.control.mpc import _geometric_round
+    from safe_tube_env.control.mpc.tube import geometric_round
 
     rng = np.random.default_rng(4)
     q0 = np.array([1e-3, 1e-3, 1e-3, 2e-4])
     for _ in range(500):
         v = rng.normal(scale=0.05, size=4) * rng.choice([0.0, 1.0, 1e-3], size=4)
-        _, up = _geometric_round(v, q0, 1.15, up=True)
-        _, dn = _geometric_round(v, q0, 1.15, up=False)
+        _, up = geometric_round(v, q0, 1.15, up=True)
+        _, dn = geometric_round(v, q0, 1.15, up=False)
         assert np.all(up >= v - 1e-15) and np.all(dn <= v + 1e-15)
         big = np.abs(v) > q0
         assert np.all(np.abs(up - v)[big] <= 0.15 * np.abs(v)[big] + 1e-15)
@@ -571,7 +571,7 @@ def test_compiled_linearization_matches_the_model_and_finite_differences() -> No
     """The kernel's Jacobian entries equal :meth:`KinematicBicycle.jacobians` (which is checked
     against finite differences in test_dynamics) and a central difference of ``step``; its affine
     terms equal ``step(xr_k, ur_k) - xr_{k+1}``, standstill clamp and negative speeds included."""
-    from safe_tube_env.control.mpc import _linearize_kernel
+    from safe_tube_env.control.mpc.kernels import linearize_kernel
 
     rng = np.random.default_rng(12)
     xr = np.column_stack(
@@ -587,7 +587,7 @@ def test_compiled_linearization_matches_the_model_and_finite_differences() -> No
     ur[N - 2, 0] = -6.0  # stops inside the step
     ur[N - 1, 0] = 3.0  # negative speed recovers
     out = np.empty((N, 16))
-    _linearize_kernel(xr, ur, DT, MODEL.wheelbase, out)
+    linearize_kernel(xr, ur, DT, MODEL.wheelbase, out)
     A, B = MODEL.jacobians(xr[:-1], ur, DT)
     idx_a = [(0, 2), (1, 2), (0, 3), (1, 3), (3, 2)]
     idx_b = [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (3, 1)]
@@ -618,21 +618,22 @@ def test_compiled_linearization_matches_the_model_and_finite_differences() -> No
 def test_compiled_footprint_and_rounding_match_the_numpy_definitions() -> None:
     """The scalar footprint support of the kernel equals :func:`footprint_support`; the uniform
     W grid of the kernel is ``floor``/``ceil`` of ``v / q``."""
-    from safe_tube_env.control.mpc import _footprint_one, _round_kernel
+    from safe_tube_env.control.mpc.kernels import footprint_one
+    from safe_tube_env.control.mpc.tube import round_kernel
 
     rng = np.random.default_rng(13)
     n = rng.normal(size=(300, 2))
     lo = rng.uniform(-7, 7, 300)
     hi = lo + rng.uniform(0, 1.5, 300)
     want = footprint_support(n, lo, hi, 5.0, 2.0)
-    got = np.array([_footprint_one(n[i, 0], n[i, 1], lo[i], hi[i], 2.5, 1.0) for i in range(300)])
+    got = np.array([footprint_one(n[i, 0], n[i, 1], lo[i], hi[i], 2.5, 1.0) for i in range(300)])
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
     v = rng.normal(scale=0.05, size=400)
     q = np.full(400, 1e-3)
     for up in (False, True):
         codes = np.empty(400, dtype=np.int64)
         vals = np.empty(400)
-        _round_kernel(v, q, 0.0, up, codes, vals)
+        round_kernel(v, q, 0.0, up, codes, vals)
         k = np.ceil(v / q) if up else np.floor(v / q)
         np.testing.assert_array_equal(codes, k.astype(np.int64))
         np.testing.assert_array_equal(vals, k.astype(np.int64) * q)
@@ -818,7 +819,7 @@ def test_generator_support_kernel_equals_the_array_expression_it_replaces(m: int
     rng = np.random.default_rng(m)
     d0, d1, d3 = rng.normal(size=(3, 4, 6))
     g = rng.normal(size=(4, m)) * rng.uniform(1e-3, 1e3, size=m)
-    got = _generator_support_kernel(d0, d1, d3, g[0], g[1], g[3])
+    got = generator_support_kernel(d0, d1, d3, g[0], g[1], g[3])
     terms = np.abs(d0[:, :, None] * g[0] + d1[:, :, None] * g[1] + d3[:, :, None] * g[3])
     exact = np.array([[math.fsum(t) for t in row] for row in terms])
     np.testing.assert_allclose(got, exact, rtol=1e-13, atol=0.0)
