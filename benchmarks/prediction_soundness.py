@@ -50,7 +50,6 @@ from scipy.spatial import ConvexHull
 
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle
-from safe_tube_env.planning.reference_line import ReferenceLine, Segment
 from safe_tube_env.prediction import (
     PredictionConfig,
     predict,
@@ -58,6 +57,7 @@ from safe_tube_env.prediction import (
     sample_obstacle_model,
 )
 from safe_tube_env.provenance import with_provenance
+from safe_tube_env.road.reference_line import ReferenceLine, Segment
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DT, STEPS, LENGTH, WIDTH = 0.1, 5, 5.0, 2.0

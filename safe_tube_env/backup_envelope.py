@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safe_tube_env.perception import PerceivedObstacle
-from safe_tube_env.planning.reference_line import ReferenceLine, _evaluate_point
+from safe_tube_env.road.reference_line import ReferenceLine, evaluate_point
 
 FloatArray = NDArray[np.float64]
 
@@ -230,7 +230,7 @@ def _path_point(
     tables: FloatArray, rows: NDArray[np.int64], lane: int, s: float, d: float
 ) -> tuple[float, float]:
     """Point at arc length ``s`` (m) and offset ``d`` (m) of lane ``lane``."""
-    x, y, th, _ = _evaluate_point(tables[lane, : rows[lane]], s)
+    x, y, th, _ = evaluate_point(tables[lane, : rows[lane]], s)
     return x - d * math.sin(th), y + d * math.cos(th)
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safe_tube_env.geometry.shapes import rectangle_corners
-from safe_tube_env.planning.reference_line import ReferenceLine
+from safe_tube_env.road.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from safe_tube_env.planning.reference_line import ReferenceLine, Road
+from safe_tube_env.road.reference_line import ReferenceLine, Road
 
 FloatArray = NDArray[np.float64]
 

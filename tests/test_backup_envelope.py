@@ -14,7 +14,7 @@ from safe_tube_env.backup_envelope import (
 )
 from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle
-from safe_tube_env.planning.reference_line import ReferenceLine, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Segment
 
 
 def test_braking_travel_matches_a_fine_integration() -> None:

@@ -518,7 +518,7 @@ def test_idm_driver_sees_a_car_standing_past_the_join_of_two_segments(backend: s
 
     from safe_tube_env.envs.scenarios import RoadSpec, ScenarioSpec, TrafficCar
     from safe_tube_env.envs.traffic import Traffic
-    from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+    from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
     radius = 90.0
     ref = ReferenceLine([Segment(40.0), Segment(60.0, 1.0 / radius), Segment(150.0)])

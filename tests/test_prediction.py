@@ -11,7 +11,6 @@ from scipy.spatial import ConvexHull
 
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.perception import PerceivedObstacle
-from safe_tube_env.planning.reference_line import ReferenceLine, Segment
 from safe_tube_env.prediction import (
     Occupancy,
     PredictionConfig,
@@ -22,6 +21,7 @@ from safe_tube_env.prediction import (
     reachable_polygons,
     sample_obstacle_model,
 )
+from safe_tube_env.road.reference_line import ReferenceLine, Segment
 
 DT = 0.1
 

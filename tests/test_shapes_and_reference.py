@@ -13,7 +13,7 @@ from safe_tube_env.geometry.shapes import (
     polygons_overlap,
     rectangle_corners,
 )
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
 
 def _qp_distance(p: np.ndarray, q: np.ndarray) -> float:
@@ -151,7 +151,7 @@ def test_bad_segments() -> None:
 def test_offroad_polygons_cover_the_offroad_band_on_a_tight_bend() -> None:
     """Every point just outside the road (both sides, sampled in the Frenet frame on a 30 m
     radius bend) lies in one of the quadrilaterals: the chords are pushed in by the sagitta."""
-    from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+    from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
     ref = ReferenceLine([Segment(20.0), Segment(60.0, 1.0 / 30.0), Segment(20.0)])
     road = Road(ref, lane_offsets=(0.0, 4.0), lane_width=4.0, shoulder=1.0)

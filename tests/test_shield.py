@@ -20,8 +20,8 @@ from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
 from safe_tube_env.learning import DisturbanceBound
 from safe_tube_env.perception import PerceivedObstacle, Perception
 from safe_tube_env.planning.frenet_planner import emergency_stop_plan
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.prediction import predict
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.wrappers import SafetyFilter, ShieldConfig, TubeMPCShield
 
 

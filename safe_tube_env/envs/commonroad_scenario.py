@@ -17,7 +17,7 @@ Reference line (the Frenet frame)
     over predecessors while they lie beside the route (to cover the start) and forward over first
     successors (past the goal). Its centre line (mean of the bounds) is resampled every
     :data:`FIT_STEP` m and followed by a pure-pursuit chain of circular arcs
-    (:func:`fit_reference_line`): a G1 :class:`~safe_tube_env.planning.reference_line.ReferenceLine`
+    (:func:`fit_reference_line`): a G1 :class:`~safe_tube_env.road.reference_line.ReferenceLine`
     within a few centimetres of the centre line (the fit error is measured and stored).
 
 Drivable area
@@ -58,7 +58,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_tube_env.envs.scenarios import RoadSpec, ScenarioSpec, TrafficCar
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.prediction import PredictionConfig
 from safe_tube_env.road.commonroad import (
     Circle,
@@ -71,6 +70,7 @@ from safe_tube_env.road.commonroad import (
     State,
     read_scenario,
 )
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

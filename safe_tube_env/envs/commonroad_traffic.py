@@ -46,7 +46,7 @@ from safe_tube_env.envs.commonroad_scenario import (
     successors,
 )
 from safe_tube_env.geometry.shapes import polygons_overlap, rectangle_corners
-from safe_tube_env.planning.reference_line import ReferenceLine
+from safe_tube_env.road.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
 

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_tube_env.geometry.shapes import _distance_one_to_many
-from safe_tube_env.planning.reference_line import ReferenceLine
+from safe_tube_env.road.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from safe_tube_env.dynamics import KinematicBicycle
 from safe_tube_env.envs.config import SCENARIOS
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
 __all__ = [
     "SHOULDER",

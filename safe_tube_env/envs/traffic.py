@@ -50,7 +50,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from numpy.typing import NDArray
 
 from safe_tube_env.envs.scenarios import ScenarioSpec, TrafficCar
-from safe_tube_env.planning.reference_line import ReferenceLine, Road
+from safe_tube_env.road.reference_line import ReferenceLine, Road
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

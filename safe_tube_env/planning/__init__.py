@@ -25,7 +25,7 @@ from safe_tube_env.planning.polynomials import (
     quartic_coefficients,
     quintic_coefficients,
 )
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 
 __all__ = [
     "REJECTION_REASONS",

@@ -31,10 +31,10 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.planning.reference_line import (
+from safe_tube_env.road.reference_line import (
     ReferenceLine,
-    _evaluate_point,
-    _project_point,
+    evaluate_point,
+    project_point,
 )
 
 FloatArray = NDArray[np.float64]
@@ -301,8 +301,8 @@ def _cartesian_to_frenet_point(
 
     Returns ``s, s_dot, s_ddot, d, d_dot, d_ddot`` and whether ``1 - kappa_r d > 0`` (or NaN).
     """
-    s, d = _project_point(table, x, y)
-    _, _, rth, rk = _evaluate_point(table, s)
+    s, d = project_point(table, x, y)
+    _, _, rth, rk = evaluate_point(table, s)
     one_kd = 1.0 - rk * d
     if one_kd <= 0.0:
         return s, 0.0, 0.0, d, 0.0, 0.0, False

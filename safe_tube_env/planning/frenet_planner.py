@@ -59,8 +59,8 @@ from numpy.typing import NDArray
 
 from safe_tube_env.planning.frenet import FrenetState
 from safe_tube_env.planning.polynomials import power_basis
-from safe_tube_env.planning.reference_line import Road
 from safe_tube_env.prediction import Occupancy
+from safe_tube_env.road.reference_line import Road
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
