@@ -193,8 +193,8 @@ def test_config_validation_and_dt_mismatch() -> None:
 
 
 def test_fused_kernel_matches_numpy_reference() -> None:
+    from safe_tube_env.planning.candidates import check_arrays, evaluate_candidates
     from safe_tube_env.planning.frenet import _frenet_to_cartesian_arrays
-    from safe_tube_env.planning.frenet_planner import _check_arrays, _evaluate_candidates
 
     cfg = PlannerConfig()
     rng = np.random.default_rng(5)
@@ -210,7 +210,7 @@ def test_fused_kernel_matches_numpy_reference() -> None:
     rx, ry, rth, rk = ref.evaluate(s)
     kin = [cfg.v_max, cfg.a_min, cfg.a_max, cfg.kappa_max, cfg.curvature_min_speed]
     limits = np.array([*kin, road.d_min, road.d_max, 1e-6])
-    x, y, theta, reason = _evaluate_candidates(
+    x, y, theta, reason = evaluate_candidates(
         rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot, limits, 2.5, 1.0
     )
     lon = (slice(None), None, slice(None), slice(None))
@@ -234,7 +234,7 @@ def test_fused_kernel_matches_numpy_reference() -> None:
     np.testing.assert_allclose(x, flat(c.x))
     np.testing.assert_allclose(y, flat(c.y))
     np.testing.assert_allclose(theta, flat(c.theta))
-    expected = _check_arrays(
+    expected = check_arrays(
         cfg,
         road,
         2.5,
@@ -251,7 +251,7 @@ def test_fused_kernel_matches_numpy_reference() -> None:
 
 
 def test_collision_kernel_matches_brute_force_on_split_occupancy() -> None:
-    from safe_tube_env.planning.frenet_planner import _occupancy_arrays, collision_and_clearance
+    from safe_tube_env.planning.collision import collision_and_clearance, occupancy_arrays
 
     rng = np.random.default_rng(8)
     obs = [
@@ -272,7 +272,7 @@ def test_collision_kernel_matches_brute_force_on_split_occupancy() -> None:
     x = rng.uniform(-10.0, 50.0, (n, 1)) + rng.uniform(0.0, 20.0, (n, 1)) * t
     y = np.broadcast_to(rng.uniform(-6.0, 10.0, (n, 1)), (n, n_t)).copy()
     theta = np.broadcast_to(rng.uniform(-0.3, 0.3, (n, 1)), (n, n_t)).copy()
-    arr = _occupancy_arrays(mixed, 0.1)
+    arr = occupancy_arrays(mixed, 0.1)
     assert arr.group_start[0, -1] == occ.n_polygons  # short term: all distinct rectangles
     assert arr.group_start[-1, -1] == len(obs)  # long term: one footprint per obstacle
     collide, s_obs = collision_and_clearance(
@@ -329,7 +329,7 @@ def _plans_equal(p: Plan, q: Plan) -> None:
 
 
 def test_cached_occupancy_gives_the_same_plans_as_a_fresh_one() -> None:
-    from safe_tube_env.planning import frenet_planner as fp
+    from safe_tube_env.planning.collision import occupancy_arrays
 
     obs = [
         PerceivedObstacle(np.array([45.0, 0.0, 0.0, 0.0]), 5.0, 2.0, STRAIGHT),
@@ -344,7 +344,7 @@ def test_cached_occupancy_gives_the_same_plans_as_a_fresh_one() -> None:
         )
 
     first = PLANNER.plan(ego, occ, TWO_LANES, reference_speed=15.0)
-    assert any(entry[0] is occ for entry in fp._OCCUPANCY_CACHE)
+    assert any(entry[0] is occ for entry in PLANNER.occupancy_cache.entries)
     cached = PLANNER.plan(ego, occ, TWO_LANES, reference_speed=15.0)
     _plans_equal(first, cached)
     _plans_equal(cached, PLANNER.plan(ego, fresh(), TWO_LANES, reference_speed=15.0))
@@ -360,10 +360,10 @@ def test_cached_occupancy_gives_the_same_plans_as_a_fresh_one() -> None:
         assert PLANNER.plan(ego, other, TWO_LANES, reference_speed=15.0).d[-1] == pytest.approx(
             PLANNER.plan(ego, None, TWO_LANES, reference_speed=15.0).d[-1]
         )
-    assert len(fp._OCCUPANCY_CACHE) <= fp._OCCUPANCY_CACHE_SIZE
+    assert len(PLANNER.occupancy_cache.entries) <= PLANNER.occupancy_cache.size
     # the dt check also holds for a cached occupancy
     with pytest.raises(ValueError, match="differs from the planner step"):
-        fp._occupancy_arrays(occ, 0.2)
+        occupancy_arrays(occ, 0.2, PLANNER.occupancy_cache)
 
 
 def _random_obstacles(rng: np.random.Generator, n_max: int) -> list[PerceivedObstacle]:
@@ -467,8 +467,8 @@ def test_first_conflict_steps_match_brute_force_per_obstacle() -> None:
 
 
 def test_emergency_stop_plan_matches_numpy_formulas() -> None:
+    from safe_tube_env.planning.candidates import check_arrays
     from safe_tube_env.planning.frenet import _frenet_to_cartesian_arrays
-    from safe_tube_env.planning.frenet_planner import _check_arrays
     from safe_tube_env.planning.polynomials import polyval, quintic_coefficients
 
     cfg = PlannerConfig()
@@ -516,7 +516,7 @@ def test_emergency_stop_plan_matches_numpy_formulas() -> None:
             ("kappa", cart.kappa),
         ):
             np.testing.assert_allclose(getattr(plan, name), want, rtol=1e-12, atol=1e-12)
-        reason = _check_arrays(
+        reason = check_arrays(
             cfg, road, 2.5, 1.0, s_dot[None], d[None], cart.v[None], cart.a[None],
             cart.kappa[None], (cart.theta - rth)[None], check_acceleration=False,
         )  # fmt: skip
@@ -525,7 +525,7 @@ def test_emergency_stop_plan_matches_numpy_formulas() -> None:
 
 
 def test_candidate_profiles_match_polynomials() -> None:
-    from safe_tube_env.planning.frenet_planner import _candidate_profiles
+    from safe_tube_env.planning.candidates import candidate_profiles
     from safe_tube_env.planning.polynomials import (
         jerk_cost,
         polyval,
@@ -539,7 +539,7 @@ def test_candidate_profiles_match_polynomials() -> None:
     lanes = np.array([0.0, 4.0])
     w = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 14.0])
     T = planner._T
-    lat, lon, c_lat, c_lon = _candidate_profiles(
+    lat, lon, c_lat, c_lon = candidate_profiles(
         float(ego.s), float(ego.s_dot), float(ego.s_ddot),
         float(ego.d), float(ego.d_dot), float(ego.d_ddot), T, d_t, v_t,
         planner._lat_basis, planner._lon_basis, planner._rest, lanes, w,
@@ -561,19 +561,15 @@ def test_candidate_profiles_match_polynomials() -> None:
 
 
 def test_sampling_helpers_match_numpy() -> None:
-    from safe_tube_env.planning.frenet_planner import (
-        _linspace,
-        _unique_sorted,
-        _unique_sorted_list,
-    )
+    from safe_tube_env.planning.candidates import linspace, unique_sorted, unique_sorted_list
 
     rng = np.random.default_rng(2)
     for n in (1, 2, 3, 7, 9):
         lo, hi = rng.uniform(-5.0, 5.0, 2)
         for a, b in ((lo, hi), (lo, lo), (0.0, hi)):
-            np.testing.assert_array_equal(_linspace(a, b, n), np.linspace(a, b, n))
+            np.testing.assert_array_equal(linspace(a, b, n), np.linspace(a, b, n))
     for _ in range(20):
         vals = np.round(rng.uniform(-3.0, 3.0, 12), 1) + rng.uniform(0.0, 0.06, 12)
         np.testing.assert_array_equal(
-            _unique_sorted_list(list(vals), 0.05), _unique_sorted(vals, 0.05)
+            unique_sorted_list(list(vals), 0.05), unique_sorted(vals, 0.05)
         )

@@ -47,1092 +47,57 @@ trajectory** of :func:`emergency_stop_plan` with ``feasible=False`` and ``emerge
 candidates with their reasons).
 
 Pure numpy + numba; imports no gymnasium.
+
+The configuration and result types are in :mod:`~safe_tube_env.planning.planner_config`, the
+candidate generation in :mod:`~safe_tube_env.planning.candidates`, the collision kernels in
+:mod:`~safe_tube_env.planning.collision`; this module holds :class:`FrenetPlanner`, the emergency
+braking plan and :func:`first_conflict_steps`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from safe_tube_env.planning.candidates import (
+    candidate_profiles,
+    cartesian_rows,
+    evaluate_candidates,
+    linspace,
+    rank_candidates,
+    unique_sorted_list,
+)
+from safe_tube_env.planning.collision import (
+    EMPTY_OCCUPANCY,
+    OccupancyArrays,
+    OccupancyCache,
+    collision_and_clearance,
+    occupancy_arrays,
+)
 from safe_tube_env.planning.frenet import FrenetState
+from safe_tube_env.planning.planner_config import (
+    COLLISION,
+    CURVATURE,
+    OFF_ROAD,
+    OK,
+    SPEED,
+    TOL,
+    Candidates,
+    Plan,
+    PlannerConfig,
+    make_plan,
+)
+from safe_tube_env.planning.planner_config import REJECTION_REASONS as REJECTION_REASONS
 from safe_tube_env.planning.polynomials import power_basis
 from safe_tube_env.prediction import Occupancy
 from safe_tube_env.road.reference_line import Road
 
 FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int8]
 
-__all__ = [
-    "REJECTION_REASONS",
-    "Candidates",
-    "FrenetPlanner",
-    "Plan",
-    "PlannerConfig",
-    "emergency_stop_plan",
-    "first_conflict_steps",
-]
-
-#: Names of the rejection codes in :attr:`Candidates.reason` (index = code).
-REJECTION_REASONS: tuple[str, ...] = (
-    "ok",
-    "speed",
-    "acceleration",
-    "curvature",
-    "off_road",
-    "collision",
-)
-OK, SPEED, ACCELERATION, CURVATURE, OFF_ROAD, COLLISION = range(6)
-_TOL = 1e-6
-_V_EPS = 1e-9  # speed below which a car counts as standing (as in planning.frenet)
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """Sampling, limits and cost weights of the Frenet planner.
-
-    Parameters
-    ----------
-    dt : float
-        Output time step, s (the occupancy must use the same step).
-    terminal_times : tuple of float
-        Sampled maneuver durations ``T``, s; the horizon is ``max(terminal_times)`` (a multiple of
-        ``dt``).
-    n_lateral : int
-        Offsets sampled uniformly across the drivable band (kept ``W/2 + road_margin`` inside
-        its edges), in addition to the lane centres and the current offset.
-    n_speeds : int
-        Target speeds sampled uniformly in ``[0, min(v_max, max(v_ref, v0) + speed_margin)]``, in
-        addition to ``v_ref`` and the current speed.
-    speed_margin : float
-        How far above the reference (or current) speed the samples reach, m/s.
-    v_max, a_min, a_max, kappa_max : float
-        Kinematic limits: speed (m/s), tangential acceleration (m/s²), curvature (1/m).
-    curvature_min_speed : float
-        The curvature limit is checked only where ``v`` is at least this, m/s.
-    k_j, k_t, k_d, k_v, k_lat, k_lon, k_obs : float
-        Cost weights (Werling et al. 2010; ``k_obs`` the paper's obstacle weight).
-    k_lane : float
-        Weight of the squared distance of ``d_T`` to the nearest lane centre.
-    collision_margin : float
-        Extra clearance in the overlap test, m.
-    road_margin : float
-        The footprint must stay this far inside the road edges, m.
-    dist_floor : float
-        Lower clip of the centre distance in the obstacle cost, m.
-    """
-
-    dt: float = 0.1
-    terminal_times: tuple[float, ...] = (3.0, 3.5, 4.0)
-    n_lateral: int = 7
-    n_speeds: int = 9
-    speed_margin: float = 5.0
-    v_max: float = 35.0
-    a_min: float = -8.0
-    a_max: float = 4.0
-    kappa_max: float = 0.2
-    curvature_min_speed: float = 1.0
-    k_j: float = 0.1
-    k_t: float = 0.1
-    k_d: float = 0.1
-    k_lane: float = 1.0
-    k_v: float = 1.0
-    k_lat: float = 1.0
-    k_lon: float = 1.0
-    k_obs: float = 1.0
-    collision_margin: float = 0.0
-    road_margin: float = 0.0
-    dist_floor: float = 0.5
-
-    def __post_init__(self) -> None:
-        if not np.isfinite(self.dt) or self.dt <= 0.0:
-            raise ValueError(f"dt must be a positive number of seconds, got {self.dt!r}")
-        times = tuple(float(t) for t in self.terminal_times)
-        if not times or not all(np.isfinite(t) and t > 0.0 for t in times):
-            raise ValueError(
-                f"terminal_times must be positive durations, got {self.terminal_times!r}"
-            )
-        horizon = max(times)
-        if abs(horizon / self.dt - round(horizon / self.dt)) > 1e-6:
-            raise ValueError(
-                f"max(terminal_times) = {horizon} s must be a multiple of dt = {self.dt} s"
-            )
-        object.__setattr__(self, "terminal_times", tuple(sorted(set(times))))
-        for name in ("n_lateral", "n_speeds"):
-            val = getattr(self, name)
-            if int(val) != val or val < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {val!r}")
-        if self.v_max <= 0.0 or not np.isfinite(self.v_max):
-            raise ValueError(f"v_max must be positive and finite, got {self.v_max!r}")
-        if not self.a_min < 0.0 < self.a_max:
-            raise ValueError(f"need a_min < 0 < a_max, got a_min={self.a_min}, a_max={self.a_max}")
-        if self.kappa_max <= 0.0:
-            raise ValueError(f"kappa_max must be positive, got {self.kappa_max!r}")
-        for name in (
-            "speed_margin",
-            "curvature_min_speed",
-            "k_j",
-            "k_t",
-            "k_d",
-            "k_lane",
-            "k_v",
-            "k_lat",
-            "k_lon",
-            "k_obs",
-            "collision_margin",
-            "road_margin",
-        ):
-            val = getattr(self, name)
-            if not np.isfinite(val) or val < 0.0:
-                raise ValueError(f"{name} must be finite and >= 0, got {val!r}")
-        if not np.isfinite(self.dist_floor) or self.dist_floor <= 0.0:
-            raise ValueError(f"dist_floor must be positive, got {self.dist_floor!r}")
-
-    @property
-    def horizon(self) -> float:
-        """Planning horizon ``max(terminal_times)``, s."""
-        return max(self.terminal_times)
-
-    @property
-    def n_steps(self) -> int:
-        """Number of steps ``N`` of the time grid ``t_0..t_N``."""
-        return round(self.horizon / self.dt)
-
-
-@dataclass(frozen=True)
-class Candidates:
-    """Every sampled candidate of one planning cycle, for plots and diagnostics.
-
-    Parameters
-    ----------
-    terminal_time, d_target, v_target : ndarray, shape (n,)
-        Sampling parameters ``T`` (s), ``d_T`` (m), ``v_T`` (m/s).
-    cost : ndarray, shape (n,)
-        Total cost (``inf`` for rejected candidates).
-    reason : ndarray of int8, shape (n,)
-        Rejection code, index into :attr:`reason_names` (0 = ``"ok"``).
-    x, y : ndarray, shape (n, N + 1)
-        Candidate paths, m.
-    reason_names : tuple of str
-        :data:`REJECTION_REASONS`.
-    """
-
-    terminal_time: FloatArray
-    d_target: FloatArray
-    v_target: FloatArray
-    cost: FloatArray
-    reason: IntArray
-    x: FloatArray
-    y: FloatArray
-    reason_names: tuple[str, ...] = REJECTION_REASONS
-
-    @property
-    def n(self) -> int:
-        """Number of candidates."""
-        return int(self.cost.shape[0])
-
-    def counts(self) -> dict[str, int]:
-        """Number of candidates per rejection reason (``"ok"`` = feasible)."""
-        return {
-            name: int(np.count_nonzero(self.reason == code))
-            for code, name in enumerate(self.reason_names)
-        }
-
-
-@dataclass(frozen=True)
-class Plan:
-    """A planned trajectory on the grid ``t_k = k dt``, ``k = 0..N``.
-
-    Parameters
-    ----------
-    t : ndarray, shape (N + 1,)
-        Times, s (relative to the planning instant).
-    x, y : ndarray, shape (N + 1,)
-        Footprint-centre position, m.
-    v : ndarray, shape (N + 1,)
-        Speed, m/s.
-    theta : ndarray, shape (N + 1,)
-        Heading, rad.
-    kappa : ndarray, shape (N + 1,)
-        Curvature, 1/m.
-    a : ndarray, shape (N + 1,)
-        Tangential acceleration, m/s².
-    s, s_dot, s_ddot, d, d_dot, d_ddot : ndarray, shape (N + 1,)
-        The Frenet state along the trajectory.
-    feasible : bool
-        Whether the trajectory passed every check (speed, acceleration, curvature, road,
-        collision). ``False`` flags an emergency plan that is the best available, not a verified
-        one.
-    emergency : bool
-        Whether this is the braking-in-lane backup of :func:`emergency_stop_plan`.
-    cost : float
-        Cost of the chosen candidate (``inf`` for an emergency plan).
-    reason : int
-        Rejection code of this trajectory itself (0 when feasible).
-    candidates : Candidates or None
-        Every candidate of the cycle (``None`` for a stand-alone emergency plan).
-    best_index : int
-        Index of the chosen candidate in :attr:`candidates`, ``-1`` if none.
-    """
-
-    t: FloatArray
-    x: FloatArray
-    y: FloatArray
-    v: FloatArray
-    theta: FloatArray
-    kappa: FloatArray
-    a: FloatArray
-    s: FloatArray
-    s_dot: FloatArray
-    s_ddot: FloatArray
-    d: FloatArray
-    d_dot: FloatArray
-    d_ddot: FloatArray
-    feasible: bool
-    emergency: bool = False
-    cost: float = float("inf")
-    reason: int = OK
-    candidates: Candidates | None = field(default=None, repr=False)
-    best_index: int = -1
-
-    def states(self) -> FloatArray:
-        """Car states ``[p_x, p_y, v, theta]`` along the plan, shape (N + 1, 4)."""
-        return np.stack((self.x, self.y, self.v, self.theta), axis=-1)
-
-    def frenet_state(self, k: int = 0) -> FrenetState:
-        """Frenet state at grid index ``k`` (e.g. to re-plan from the previous plan)."""
-        return FrenetState(
-            s=float(self.s[k]),
-            s_dot=float(self.s_dot[k]),
-            s_ddot=float(self.s_ddot[k]),
-            d=float(self.d[k]),
-            d_dot=float(self.d_dot[k]),
-            d_ddot=float(self.d_ddot[k]),
-        )
-
-
-# ------------------------------------------------------------------------------- helper functions
-def _unique_sorted(values: FloatArray, tol: float) -> FloatArray:
-    v = np.sort(np.asarray(values, dtype=float))
-    if v.size == 0:
-        return v
-    keep = np.concatenate(([True], np.diff(v) > tol))
-    return v[keep]
-
-
-def _linspace(lo: float, hi: float, n: int) -> list[float]:
-    """``np.linspace(lo, hi, n)`` (the same values) as a list of floats."""
-    if n == 1:
-        return [lo]
-    step = (hi - lo) / (n - 1)
-    if step == 0.0:
-        return [lo + 0.0 * i for i in range(n)]
-    out = [i * step + lo for i in range(n - 1)]
-    out.append(hi)
-    return out
-
-
-def _unique_sorted_list(values: list[float], tol: float) -> FloatArray:
-    """:func:`_unique_sorted` of a short list of floats."""
-    v = sorted(values)
-    out = v[:1]
-    for i in range(1, len(v)):
-        if v[i] - v[i - 1] > tol:
-            out.append(v[i])
-    return np.array(out, dtype=np.float64)
-
-
-def _make_plan(rows: FloatArray, **fields: object) -> Plan:
-    """A :class:`Plan` whose arrays are the rows of ``rows`` (shape (13, N + 1), order
-    :data:`_PLAN_ROWS`), with the other fields given."""
-    return Plan(**dict(zip(_PLAN_ROWS, rows, strict=True)), **fields)  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True)
-class _OccupancyArrays:
-    """Occupancy polygons prepared for :func:`collision_and_clearance` (see its parameters)."""
-
-    polygons: FloatArray
-    normals: FloatArray
-    centres: FloatArray
-    radii: FloatArray
-    group_start: NDArray[np.int64]
-    group_centre: FloatArray
-    group_radius: FloatArray
-    group_spread: FloatArray
-
-
-def _empty_occupancy_arrays() -> _OccupancyArrays:
-    z = np.zeros
-    return _OccupancyArrays(
-        z((0, 0, 4, 2)), z((0, 0, 4, 2)), z((0, 0, 2)), z((0, 0)),
-        z((0, 1), dtype=np.int64), z((0, 0, 2)), z((0, 0)), z((0, 0)),
-    )  # fmt: skip
-
-
-_EMPTY_OCCUPANCY = _empty_occupancy_arrays()
-#: Prepared arrays of the most recently used occupancies, newest first:
-#: ``(occupancy, its polygons, its owner, arrays)``. Keyed on identity (the occupancy and its two
-#: arrays are held, so their ids cannot be reused while cached).
-_OCCUPANCY_CACHE: list[tuple[Occupancy, FloatArray, NDArray[np.int64], _OccupancyArrays]] = []
-_OCCUPANCY_CACHE_SIZE = 4
-
-
-def _occupancy_arrays(occupancy: Occupancy | None, dt: float) -> _OccupancyArrays:
-    """Polygons, unit edge normals, centroids, radii and per-obstacle groups of an occupancy.
-
-    Within each step, a polygon equal to the previous one of the same obstacle is dropped (the
-    long-term particle footprint is repeated on all of an obstacle's ``splits`` slots), and the
-    remaining ones are sorted by obstacle: group ``g`` of step ``k + 1`` is
-    ``polygons[k, group_start[k, g]:group_start[k, g + 1]]``, the rest of the row is padding.
-    Each group gets a bounding circle (``group_centre``, ``group_radius``: it contains all the
-    group's vertices) and ``group_spread``, the largest distance of a polygon centroid to
-    ``group_centre``. Empty arrays if there is no occupancy.
-
-    The result is cached for the last few occupancies, keyed on the identity of the
-    :class:`~safe_tube_env.prediction.Occupancy` and of its ``polygons`` and ``owner`` arrays
-    (the safety shield checks several plans against the same prediction per step); an occupancy
-    is treated as immutable, so its arrays must not be modified in place after a plan used it.
-    The returned arrays are shared between calls and must not be modified.
-    """
-    if occupancy is None:
-        return _EMPTY_OCCUPANCY
-    poly = occupancy.polygons
-    owner = occupancy.owner
-    for entry in _OCCUPANCY_CACHE:
-        if entry[0] is occupancy and entry[1] is poly and entry[2] is owner:
-            if abs(occupancy.dt - dt) > 1e-9:
-                break  # raise below
-            return entry[3]
-    if poly.shape[0] == 0 or poly.shape[1] == 0:
-        return _EMPTY_OCCUPANCY
-    if abs(occupancy.dt - dt) > 1e-9:
-        raise ValueError(
-            f"occupancy step {occupancy.dt} s differs from the planner step {dt} s; "
-            "predict with the planner's dt"
-        )
-    assert owner is not None  # set by Occupancy.__post_init__
-    arr = _OccupancyArrays(*_prepare_occupancy_unsorted(poly, np.asarray(owner, dtype=np.int64)))
-    _OCCUPANCY_CACHE.insert(0, (occupancy, poly, owner, arr))
-    del _OCCUPANCY_CACHE[_OCCUPANCY_CACHE_SIZE:]
-    return arr
-
-
-@numba.njit(cache=True, nogil=True)
-def _prepare_occupancy_unsorted(
-    polygons: FloatArray, owner: NDArray[np.int64]
-) -> tuple[
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    NDArray[np.int64],
-    FloatArray,
-    FloatArray,
-    FloatArray,
-]:
-    """:func:`_prepare_occupancy` of polygons in any owner order (stably sorted by owner here).
-
-    Parameters
-    ----------
-    polygons : ndarray, shape (K, n_polygons, 4, 2)
-        Occupancy polygons (``n_polygons >= 1``).
-    owner : ndarray of int64, shape (n_polygons,)
-        Obstacle index of each polygon, ``0..n_obs-1``.
-    """
-    n_steps, n_poly = polygons.shape[0], polygons.shape[1]
-    n_obs = owner.max() + 1
-    grouped = True
-    for p in range(1, n_poly):
-        if owner[p] < owner[p - 1]:
-            grouped = False
-            break
-    if grouped:  # already sorted by owner (as predict makes it): no copy needed
-        return _prepare_occupancy(np.ascontiguousarray(polygons), owner, n_obs)
-    # stable counting sort by owner (== np.argsort(owner, kind="stable"))
-    count = np.zeros(n_obs + 1, dtype=np.int64)
-    for p in range(n_poly):
-        count[owner[p] + 1] += 1
-    for g in range(n_obs):
-        count[g + 1] += count[g]
-    order = np.empty(n_poly, dtype=np.int64)
-    for p in range(n_poly):
-        order[count[owner[p]]] = p
-        count[owner[p]] += 1
-    poly = np.empty((n_steps, n_poly, 4, 2))
-    sorted_owner = np.empty(n_poly, dtype=np.int64)
-    for q in range(n_poly):
-        sorted_owner[q] = owner[order[q]]
-    for k in range(n_steps):
-        for q in range(n_poly):
-            p = order[q]
-            for v in range(4):
-                poly[k, q, v, 0] = polygons[k, p, v, 0]
-                poly[k, q, v, 1] = polygons[k, p, v, 1]
-    return _prepare_occupancy(poly, sorted_owner, n_obs)
-
-
-@numba.njit(cache=True, nogil=True)
-def _prepare_occupancy(
-    polygons: FloatArray, owner: NDArray[np.int64], n_obs: int
-) -> tuple[
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    NDArray[np.int64],
-    FloatArray,
-    FloatArray,
-    FloatArray,
-]:
-    """Compiled body of :func:`_occupancy_arrays` (``owner`` sorted, every index present)."""
-    n_steps, n_poly = polygons.shape[0], polygons.shape[1]
-    poly = np.zeros((n_steps, n_poly, 4, 2))
-    normals = np.zeros((n_steps, n_poly, 4, 2))
-    centres = np.zeros((n_steps, n_poly, 2))
-    radii = np.zeros((n_steps, n_poly))
-    group_start = np.zeros((n_steps, n_obs + 1), dtype=np.int64)
-    group_centre = np.zeros((n_steps, n_obs, 2))
-    group_radius = np.zeros((n_steps, n_obs))
-    group_spread = np.zeros((n_steps, n_obs))
-    for k in range(n_steps):
-        q = 0  # kept polygons so far
-        for p in range(n_poly):
-            g = owner[p]
-            if p > 0 and owner[p - 1] == g:
-                same = True
-                for v in range(4):
-                    for d in range(2):
-                        if polygons[k, p, v, d] != polygons[k, p - 1, v, d]:
-                            same = False
-                            break
-                    if not same:
-                        break
-                if same:
-                    continue
-            cx = 0.0
-            cy = 0.0
-            for v in range(4):
-                poly[k, q, v, 0] = polygons[k, p, v, 0]
-                poly[k, q, v, 1] = polygons[k, p, v, 1]
-                cx += 0.25 * polygons[k, p, v, 0]
-                cy += 0.25 * polygons[k, p, v, 1]
-            r = 0.0
-            for v in range(4):
-                w = (v + 1) % 4
-                ex = polygons[k, p, w, 0] - polygons[k, p, v, 0]
-                ey = polygons[k, p, w, 1] - polygons[k, p, v, 1]
-                norm = np.sqrt(ex * ex + ey * ey)
-                if norm <= 0.0:
-                    norm = 1.0
-                normals[k, q, v, 0] = -ey / norm
-                normals[k, q, v, 1] = ex / norm
-                dx = polygons[k, p, v, 0] - cx
-                dy = polygons[k, p, v, 1] - cy
-                r = max(r, np.sqrt(dx * dx + dy * dy))
-            centres[k, q, 0] = cx
-            centres[k, q, 1] = cy
-            radii[k, q] = r
-            group_start[k, g + 1] = q + 1
-            q += 1
-        for g in range(n_obs):  # groups of obstacles without a polygon are empty
-            group_start[k, g + 1] = max(group_start[k, g + 1], group_start[k, g])
-            lo, hi = group_start[k, g], group_start[k, g + 1]
-            if hi == lo:
-                continue
-            gx = 0.0
-            gy = 0.0
-            for o in range(lo, hi):
-                gx += centres[k, o, 0] / (hi - lo)
-                gy += centres[k, o, 1] / (hi - lo)
-            spread = 0.0
-            reach = 0.0
-            for o in range(lo, hi):
-                dx = centres[k, o, 0] - gx
-                dy = centres[k, o, 1] - gy
-                dist = np.sqrt(dx * dx + dy * dy)
-                spread = max(spread, dist)
-                reach = max(reach, dist + radii[k, o])
-            group_centre[k, g, 0] = gx
-            group_centre[k, g, 1] = gy
-            group_spread[k, g] = spread
-            group_radius[k, g] = reach
-    return poly, normals, centres, radii, group_start, group_centre, group_radius, group_spread
-
-
-def _check_arrays(
-    cfg: PlannerConfig,
-    road: Road,
-    half_length: float,
-    half_width: float,
-    s_dot: FloatArray,
-    d: FloatArray,
-    v: FloatArray,
-    a: FloatArray,
-    kappa: FloatArray,
-    dtheta: FloatArray,
-    check_acceleration: bool = True,
-) -> IntArray:
-    """Kinematic and road rejection codes of trajectories (..., N + 1), ignoring ``t_0``."""
-    sl = (..., slice(1, None))
-    bad_speed = np.any((s_dot[sl] < -_TOL) | (v[sl] > cfg.v_max + _TOL), axis=-1)
-    bad_acc = np.any((a[sl] < cfg.a_min - _TOL) | (a[sl] > cfg.a_max + _TOL), axis=-1)
-    bad_acc &= check_acceleration
-    bad_kappa = np.any(
-        (np.abs(kappa[sl]) > cfg.kappa_max + _TOL) & (v[sl] >= cfg.curvature_min_speed), axis=-1
-    )
-    ext = half_length * np.abs(np.sin(dtheta[sl])) + half_width * np.abs(np.cos(dtheta[sl]))
-    lo = road.d_min + cfg.road_margin
-    hi = road.d_max - cfg.road_margin
-    off = np.any((d[sl] - ext < lo - _TOL) | (d[sl] + ext > hi + _TOL), axis=-1)
-    reason = np.full(bad_speed.shape, OK, dtype=np.int8)
-    for code, bad in ((OFF_ROAD, off), (CURVATURE, bad_kappa), (ACCELERATION, bad_acc)):
-        reason[bad] = code
-    reason[bad_speed] = SPEED
-    return reason
-
-
-# ------------------------------------------------------------------- compiled collision kernel
-@numba.njit(cache=True, nogil=True)
-def _rect_separated(
-    cx: float,
-    cy: float,
-    c: float,
-    s: float,
-    hl: float,
-    hw: float,
-    poly: FloatArray,
-    normals: FloatArray,
-    margin: float,
-) -> bool:
-    """SAT: is the oriented rectangle separated (by more than ``margin``) from the quad?"""
-    # rectangle corners
-    rx = np.empty(4)
-    ry = np.empty(4)
-    sl = (1.0, 1.0, -1.0, -1.0)
-    sw = (-1.0, 1.0, 1.0, -1.0)
-    for i in range(4):
-        dx = sl[i] * hl
-        dy = sw[i] * hw
-        rx[i] = cx + dx * c - dy * s
-        ry[i] = cy + dx * s + dy * c
-    # axes of the rectangle: (c, s) and (-s, c); of the quad: its unit edge normals
-    for ax in range(6):
-        if ax == 0:
-            nx, ny = c, s
-        elif ax == 1:
-            nx, ny = -s, c
-        else:
-            nx = normals[ax - 2, 0]
-            ny = normals[ax - 2, 1]
-        pmin = np.inf
-        pmax = -np.inf
-        qmin = np.inf
-        qmax = -np.inf
-        for i in range(4):
-            p = rx[i] * nx + ry[i] * ny
-            pmin = min(pmin, p)
-            pmax = max(pmax, p)
-            q = poly[i, 0] * nx + poly[i, 1] * ny
-            qmin = min(qmin, q)
-            qmax = max(qmax, q)
-        if pmax + margin < qmin or qmax + margin < pmin:
-            return True
-    return False
-
-
-@numba.njit(cache=True, nogil=True)
-def collision_and_clearance(
-    x: FloatArray,
-    y: FloatArray,
-    theta: FloatArray,
-    active: BoolArray,
-    half_length: float,
-    half_width: float,
-    polygons: FloatArray,
-    normals: FloatArray,
-    centres: FloatArray,
-    radii: FloatArray,
-    group_start: NDArray[np.int64],
-    group_centre: FloatArray,
-    group_radius: FloatArray,
-    group_spread: FloatArray,
-    margin: float,
-    dist_floor: float,
-) -> tuple[BoolArray, FloatArray]:
-    """Collision flags and the inverse-distance obstacle cost of candidate trajectories.
-
-    The ego footprint at planner time ``t_k`` (``k >= 1``) is tested against the occupancy
-    polygons of steps ``k`` and ``k + 1`` (the two step intervals that contain ``t_k``): a
-    bounding-circle prefilter per obstacle (group), then per polygon, then exact SAT on the close
-    pairs. The arrays come from :func:`_occupancy_arrays`.
-
-    Parameters
-    ----------
-    x, y, theta : ndarray, shape (n, N + 1)
-        Candidate poses at ``t_0..t_N``.
-    active : ndarray of bool, shape (n,)
-        Candidates to check (others get ``False`` and cost 0).
-    half_length, half_width : float
-        Half ego size, m.
-    polygons : ndarray, shape (K, m, 4, 2)
-        Occupancy polygons per step, grouped by obstacle.
-    normals : ndarray, shape (K, m, 4, 2)
-        Their unit edge normals.
-    centres : ndarray, shape (K, m, 2)
-        Vertex centroids.
-    radii : ndarray, shape (K, m)
-        Largest centroid-vertex distances.
-    group_start : ndarray of int64, shape (K, G + 1)
-        Group ``g`` of step ``k + 1`` is ``polygons[k, group_start[k, g]:group_start[k, g + 1]]``.
-    group_centre : ndarray, shape (K, G, 2)
-        Centre of a circle containing the group's polygons, m.
-    group_radius : ndarray, shape (K, G)
-        Its radius, m.
-    group_spread : ndarray, shape (K, G)
-        Largest distance of a group polygon's centroid to ``group_centre``, m.
-    margin : float
-        Extra clearance, m.
-    dist_floor : float
-        Lower clip of the centre distance in the inverse-distance cost, m.
-
-    Returns
-    -------
-    collide : ndarray of bool, shape (n,)
-    s_obs : ndarray, shape (n,)
-        ``sum_k 1 / max(dist_k, dist_floor)`` with ``dist_k`` the distance from the ego centre to
-        the nearest occupancy-polygon centroid of step ``k`` (0 without obstacles; for a
-        colliding candidate, the partial sum up to its first collision).
-    """
-    n, n_t = x.shape
-    n_steps = polygons.shape[0]
-    n_groups = group_start.shape[1] - 1
-    r_ego = np.sqrt(half_length * half_length + half_width * half_width)
-    collide = np.zeros(n, dtype=np.bool_)
-    s_obs = np.zeros(n)
-    for i in range(n):
-        if not active[i]:
-            continue
-        total = 0.0
-        hit = False
-        for k in range(1, n_t):
-            cx = x[i, k]
-            cy = y[i, k]
-            c = np.cos(theta[i, k])
-            s = np.sin(theta[i, k])
-            if k <= n_steps and n_groups > 0:
-                best = np.inf  # nearest centroid distance
-                for g in range(n_groups):
-                    gx = cx - group_centre[k - 1, g, 0]
-                    gy = cy - group_centre[k - 1, g, 1]
-                    if np.sqrt(gx * gx + gy * gy) - group_spread[k - 1, g] >= best:
-                        continue  # no centroid of this group is nearer
-                    for o in range(group_start[k - 1, g], group_start[k - 1, g + 1]):
-                        dx = cx - centres[k - 1, o, 0]
-                        dy = cy - centres[k - 1, o, 1]
-                        best = min(best, np.sqrt(dx * dx + dy * dy))
-                total += 1.0 / max(best, dist_floor)
-            for j in (k - 1, k):  # 0-based indices of steps k and k + 1
-                if j >= n_steps:
-                    continue
-                for g in range(n_groups):
-                    gx = cx - group_centre[j, g, 0]
-                    gy = cy - group_centre[j, g, 1]
-                    reach = r_ego + group_radius[j, g] + margin
-                    if gx * gx + gy * gy > reach * reach:
-                        continue
-                    for o in range(group_start[j, g], group_start[j, g + 1]):
-                        dx = cx - centres[j, o, 0]
-                        dy = cy - centres[j, o, 1]
-                        reach = r_ego + radii[j, o] + margin
-                        if dx * dx + dy * dy > reach * reach:
-                            continue
-                        if not _rect_separated(
-                            cx, cy, c, s, half_length, half_width, polygons[j, o], normals[j, o],
-                            margin,
-                        ):  # fmt: skip
-                            hit = True
-                            break
-                    if hit:
-                        break
-                if hit:
-                    break
-            if hit:
-                break
-        collide[i] = hit
-        s_obs[i] = total
-    return collide, s_obs
-
-
-@numba.njit(cache=True, nogil=True)
-def _evaluate_candidates(
-    rx: FloatArray,
-    ry: FloatArray,
-    rth: FloatArray,
-    rk: FloatArray,
-    s_dot: FloatArray,
-    s_ddot: FloatArray,
-    d: FloatArray,
-    d_dot: FloatArray,
-    d_ddot: FloatArray,
-    limits: FloatArray,
-    half_length: float,
-    half_width: float,
-) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
-    """Fused Frenet -> Cartesian conversion and kinematic/road checks of all candidates.
-
-    Same formulas as :func:`safe_tube_env.planning.frenet._frenet_to_cartesian_arrays` and the
-    same checks, in the same priority, as :func:`_check_arrays` (which the tests compare with).
-
-    Parameters
-    ----------
-    rx, ry, rth, rk, s_dot, s_ddot : ndarray, shape (n_T, n_V, N + 1)
-        Reference pose at ``s(t)`` and the longitudinal profiles.
-    d, d_dot, d_ddot : ndarray, shape (n_T, n_D, N + 1)
-        Lateral profiles.
-    limits : ndarray, shape (8,)
-        ``v_max, a_min, a_max, kappa_max, curvature_min_speed, d_lo, d_hi, tol``.
-    half_length, half_width : float
-        Half ego size, m.
-
-    Returns
-    -------
-    x, y, theta : ndarray, shape (n_T * n_D * n_V, N + 1)
-        Candidate poses (order ``T``, then ``d_T``, then ``v_T``).
-    reason : ndarray of int8, shape (n_T * n_D * n_V,)
-    """
-    n_T, n_V, n_t = s_dot.shape
-    n_D = d.shape[1]
-    n_c = n_T * n_D * n_V
-    v_max, a_min, a_max, k_max, k_speed, d_lo, d_hi, tol = (
-        limits[0],
-        limits[1],
-        limits[2],
-        limits[3],
-        limits[4],
-        limits[5],
-        limits[6],
-        limits[7],
-    )
-    x = np.empty((n_c, n_t))
-    y = np.empty((n_c, n_t))
-    theta = np.empty((n_c, n_t))
-    reason = np.zeros(n_c, dtype=np.int8)
-    # the reference's sine and cosine are shared by the n_D lateral profiles
-    sin_r = np.sin(rth)
-    cos_r = np.cos(rth)
-    i = 0
-    for it in range(n_T):
-        for idd in range(n_D):
-            for iv in range(n_V):
-                code = OK  # the highest-priority failure so far; lower ones are not evaluated
-                for k in range(n_t):
-                    sr = sin_r[it, iv, k]
-                    cr = cos_r[it, iv, k]
-                    dd = d[it, idd, k]
-                    x[i, k] = rx[it, iv, k] - dd * sr
-                    y[i, k] = ry[it, iv, k] + dd * cr
-                    kr = rk[it, iv, k]
-                    sd = s_dot[it, iv, k]
-                    one_kd = 1.0 - kr * dd
-                    A = sd * one_kd
-                    B = d_dot[it, idd, k]
-                    dth = np.arctan2(B, A)
-                    theta[i, k] = rth[it, iv, k] + dth
-                    if k == 0 or code == SPEED:
-                        continue
-                    v = np.sqrt(A * A + B * B)
-                    if sd < -tol or v > v_max + tol:
-                        code = SPEED
-                        continue
-                    if code == ACCELERATION:
-                        continue
-                    ks = kr * sd
-                    Pt = s_ddot[it, iv, k] * one_kd - 2.0 * ks * B
-                    Pn = d_ddot[it, idd, k] + A * ks
-                    if v > 1e-9:
-                        a = (A * Pt + B * Pn) / v
-                    else:
-                        a = Pt
-                    if a < a_min - tol or a > a_max + tol:
-                        code = ACCELERATION
-                        continue
-                    if code == CURVATURE:
-                        continue
-                    if v >= k_speed and v > 1e-9:
-                        kap = (A * Pn - B * Pt) / (v * v * v)
-                        if abs(kap) > k_max + tol:
-                            code = CURVATURE
-                            continue
-                    if code == OFF_ROAD:
-                        continue
-                    # |sin(dth)| = |B| / v, |cos(dth)| = |A| / v (dth = 0 for a standing car)
-                    if v > 0.0:
-                        ext = (half_length * abs(B) + half_width * abs(A)) / v
-                    else:
-                        ext = half_width
-                    if dd - ext < d_lo - tol or dd + ext > d_hi + tol:
-                        code = OFF_ROAD
-                reason[i] = code
-                i += 1
-    return x, y, theta, reason
-
-
-@numba.njit(cache=True, nogil=True)
-def _candidate_profiles(
-    s0: float,
-    s_dot0: float,
-    s_ddot0: float,
-    d0: float,
-    d_dot0: float,
-    d_ddot0: float,
-    T: FloatArray,
-    d_t: FloatArray,
-    v_t: FloatArray,
-    lat_basis: FloatArray,
-    lon_basis: FloatArray,
-    rest: FloatArray,
-    lanes: FloatArray,
-    weights: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Lateral/longitudinal profiles and their Werling costs of all candidates, fused.
-
-    The same formulas as :func:`~safe_tube_env.planning.polynomials.quintic_coefficients`,
-    :func:`~safe_tube_env.planning.polynomials.quartic_coefficients` and
-    :func:`~safe_tube_env.planning.polynomials.jerk_cost`, evaluated with the power bases.
-
-    Parameters
-    ----------
-    s0, s_dot0, s_ddot0, d0, d_dot0, d_ddot0 : float
-        Current Frenet state, m, m/s, m/s².
-    T : ndarray, shape (n_T,)
-        Terminal times, s.
-    d_t, v_t : ndarray, shape (n_D,), (n_V,)
-        Lateral targets (m) and target speeds (m/s).
-    lat_basis : ndarray, shape (3, n_T, N + 1, 6)
-        Quintic power bases (derivatives 0, 1, 2) at ``tau = min(t, T)``.
-    lon_basis : ndarray, shape (3, n_T, N + 1, 5)
-        Quartic power bases.
-    rest : ndarray, shape (n_T, N + 1)
-        ``t - tau``, s (constant speed after ``T``).
-    lanes : ndarray, shape (n_lanes,)
-        Lane centre offsets, m.
-    weights : ndarray, shape (7,)
-        ``k_j, k_t, k_d, k_lane, k_v, d_ref, v_ref``.
-
-    Returns
-    -------
-    lat : ndarray, shape (3, n_T, n_D, N + 1)
-        ``d, d_dot, d_ddot``.
-    lon : ndarray, shape (3, n_T, n_V, N + 1)
-        ``s, s_dot, s_ddot``.
-    c_lat : ndarray, shape (n_T, n_D)
-    c_lon : ndarray, shape (n_T, n_V)
-    """
-    k_j, k_t, k_d, k_lane, k_v, d_ref, v_ref = (
-        weights[0],
-        weights[1],
-        weights[2],
-        weights[3],
-        weights[4],
-        weights[5],
-        weights[6],
-    )
-    n_T = T.shape[0]
-    n_D = d_t.shape[0]
-    n_V = v_t.shape[0]
-    n_t = rest.shape[1]
-    lat = np.empty((3, n_T, n_D, n_t))
-    lon = np.empty((3, n_T, n_V, n_t))
-    c_lat = np.empty((n_T, n_D))
-    c_lon = np.empty((n_T, n_V))
-    cq = np.empty(6)
-    for it in range(n_T):
-        tt = T[it]
-        T2 = tt * tt
-        T3 = tt * tt * tt
-        Tp3 = tt**3.0
-        Tp4 = tt**4.0
-        Tp5 = tt**5.0
-        # lateral quintics to (d_T, 0, 0)
-        for j in range(n_D):
-            r0 = d_t[j] - (d0 + d_dot0 * tt + 0.5 * d_ddot0 * T2)
-            r1 = 0.0 - (d_dot0 + d_ddot0 * tt)
-            r2 = 0.0 - d_ddot0
-            cq[0] = d0
-            cq[1] = d_dot0
-            cq[2] = 0.5 * d_ddot0
-            cq[3] = (10.0 * r0 - 4.0 * r1 * tt + 0.5 * r2 * T2) / T3
-            cq[4] = (-15.0 * r0 + 7.0 * r1 * tt - r2 * T2) / (T3 * tt)
-            cq[5] = (6.0 * r0 - 3.0 * r1 * tt + 0.5 * r2 * T2) / (T3 * T2)
-            for r in range(3):
-                for k in range(n_t):
-                    even = 0.0  # two partial sums, as numpy's einsum (same rounding)
-                    odd = 0.0
-                    for c in range(0, 6, 2):
-                        even += lat_basis[r, it, k, c] * cq[c]
-                    for c in range(1, 6, 2):
-                        odd += lat_basis[r, it, k, c] * cq[c]
-                    lat[r, it, j, k] = even + odd
-            a = 6.0 * cq[3]
-            b = 24.0 * cq[4]
-            g = 60.0 * cq[5]
-            jerk = (
-                a * a * tt
-                + a * b * T2
-                + (b * b + 2.0 * a * g) * Tp3 / 3.0
-                + 0.5 * b * g * Tp4
-                + g * g * Tp5 / 5.0
-            )
-            lane2 = np.inf
-            for lane in lanes:
-                lane2 = min(lane2, (d_t[j] - lane) ** 2)
-            c_lat[it, j] = k_j * jerk + k_t * tt + k_d * (d_t[j] - d_ref) ** 2 + k_lane * lane2
-        # longitudinal quartics to (v_T, 0), free end position
-        for j in range(n_V):
-            r1 = v_t[j] - (s_dot0 + s_ddot0 * tt)
-            r2 = 0.0 - s_ddot0
-            cq[0] = s0
-            cq[1] = s_dot0
-            cq[2] = 0.5 * s_ddot0
-            cq[3] = (3.0 * r1 - r2 * tt) / (3.0 * tt * tt)
-            cq[4] = (-2.0 * r1 + r2 * tt) / (4.0 * tt * tt * tt)
-            for r in range(3):
-                for k in range(n_t):
-                    even = 0.0  # two partial sums, as numpy's einsum (same rounding)
-                    odd = 0.0
-                    for c in range(0, 5, 2):
-                        even += lon_basis[r, it, k, c] * cq[c]
-                    for c in range(1, 5, 2):
-                        odd += lon_basis[r, it, k, c] * cq[c]
-                    lon[r, it, j, k] = even + odd
-            for k in range(n_t):
-                lon[0, it, j, k] += v_t[j] * rest[it, k]
-            a = 6.0 * cq[3]
-            b = 24.0 * cq[4]
-            g = 0.0
-            jerk = (
-                a * a * tt
-                + a * b * T2
-                + (b * b + 2.0 * a * g) * Tp3 / 3.0
-                + 0.5 * b * g * Tp4
-                + g * g * Tp5 / 5.0
-            )
-            c_lon[it, j] = k_j * jerk + k_t * tt + k_v * (v_ref - v_t[j]) ** 2
-    return lat, lon, c_lat, c_lon
-
-
-@numba.njit(cache=True, nogil=True)
-def _rank_candidates(
-    reason: IntArray,
-    collide: BoolArray,
-    s_obs: FloatArray,
-    c_lat: FloatArray,
-    c_lon: FloatArray,
-    factors: FloatArray,
-    T: FloatArray,
-    d_t: FloatArray,
-    v_t: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, int]:
-    """Total costs, the candidate grid and the cheapest feasible candidate.
-
-    Marks the colliding candidates in ``reason`` (in place, code ``COLLISION``).
-
-    Parameters
-    ----------
-    reason : ndarray of int8, shape (n,)
-        Kinematic/road rejection codes; updated in place.
-    collide : ndarray of bool, shape (n,)
-    s_obs : ndarray, shape (n,)
-        Obstacle cost terms.
-    c_lat, c_lon : ndarray, shape (n_T, n_D), (n_T, n_V)
-        Lateral and longitudinal costs.
-    factors : ndarray, shape (3,)
-        ``k_lat, k_lon, k_obs``.
-    T, d_t, v_t : ndarray, shape (n_T,), (n_D,), (n_V,)
-        Sampling parameters.
-
-    Returns
-    -------
-    cost : ndarray, shape (n,)
-        Total cost, ``inf`` where rejected.
-    grid_T, grid_d, grid_v : ndarray, shape (n,)
-        Sampling parameters per candidate.
-    best : int
-        Index of the cheapest feasible candidate (the first of equal ones), ``-1`` if none.
-    """
-    k_lat, k_lon, k_obs = factors[0], factors[1], factors[2]
-    n_T, n_D, n_V = T.shape[0], d_t.shape[0], v_t.shape[0]
-    n = n_T * n_D * n_V
-    cost = np.empty(n)
-    grid_T = np.empty(n)
-    grid_d = np.empty(n)
-    grid_v = np.empty(n)
-    best = -1
-    best_cost = np.inf
-    i = 0
-    for it in range(n_T):
-        for j in range(n_D):
-            for iv in range(n_V):
-                grid_T[i] = T[it]
-                grid_d[i] = d_t[j]
-                grid_v[i] = v_t[iv]
-                if collide[i]:
-                    reason[i] = COLLISION
-                if reason[i] == OK:
-                    c = k_lat * c_lat[it, j] + k_lon * c_lon[it, iv] + k_obs * s_obs[i]
-                    cost[i] = c
-                    if best < 0 or c < best_cost:
-                        best = i
-                        best_cost = c
-                else:
-                    cost[i] = np.inf
-                i += 1
-    return cost, grid_T, grid_d, grid_v, best
-
-
-@numba.njit(cache=True, nogil=True)
-def _cartesian_rows(
-    out: FloatArray,
-    rx: FloatArray,
-    ry: FloatArray,
-    rth: FloatArray,
-    rk: FloatArray,
-    s_dot: FloatArray,
-    s_ddot: FloatArray,
-    d: FloatArray,
-    d_dot: FloatArray,
-    d_ddot: FloatArray,
-) -> None:
-    """:func:`~safe_tube_env.planning.frenet._frenet_to_cartesian_arrays` of one trajectory.
-
-    Writes ``x, y, v, theta, kappa, a`` to the rows 1..6 of ``out`` (shape (13, N + 1), the row
-    order of :data:`_PLAN_ROWS`); the inputs have shape (N + 1,).
-    """
-    for k in range(rx.shape[0]):
-        sin_r = np.sin(rth[k])
-        cos_r = np.cos(rth[k])
-        dd = d[k]
-        one_kd = 1.0 - rk[k] * dd
-        A = s_dot[k] * one_kd
-        B = d_dot[k]
-        ks = rk[k] * s_dot[k]
-        P_t = s_ddot[k] * one_kd - 2.0 * ks * B
-        P_n = d_ddot[k] + A * ks
-        v = np.hypot(A, B)
-        out[1, k] = rx[k] - dd * sin_r
-        out[2, k] = ry[k] + dd * cos_r
-        out[3, k] = v
-        out[4, k] = rth[k] + np.arctan2(B, A)
-        if v > _V_EPS:
-            out[5, k] = (A * P_n - B * P_t) / v**3.0
-            out[6, k] = (A * P_t + B * P_n) / v
-        else:
-            out[5, k] = 0.0
-            out[6, k] = P_t
+__all__ = ["FrenetPlanner", "emergency_stop_plan", "first_conflict_steps"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1282,7 +247,7 @@ def _stop_check(
     """Cartesian rows and rejection code of an :func:`emergency_stop_plan` trajectory.
 
     Fills the rows 1..6 of ``out`` (from :func:`_stop_profiles`) and checks speed, curvature and
-    road like :func:`_check_arrays` (no acceleration check), then, if ``check_collision`` and
+    road like :func:`check_arrays` (no acceleration check), then, if ``check_collision`` and
     nothing failed, the occupancy with :func:`collision_and_clearance`.
 
     Parameters
@@ -1292,13 +257,13 @@ def _stop_check(
     rx, ry, rth, rk : ndarray, shape (N + 1,)
         Reference pose and curvature at ``s(t)``.
     limits : ndarray, shape (8,)
-        As in :func:`_evaluate_candidates`.
+        As in :func:`evaluate_candidates`.
     half_length, half_width : float
         Half ego size, m.
     check_collision : bool
         Whether to check the occupancy.
     polygons, normals, centres, radii, group_start, group_centre, group_radius, group_spread
-        The occupancy (:func:`_occupancy_arrays`).
+        The occupancy (:func:`occupancy_arrays`).
     margin, dist_floor : float
         See :func:`collision_and_clearance`.
 
@@ -1315,7 +280,7 @@ def _stop_check(
         limits[6],
         limits[7],
     )
-    _cartesian_rows(out, rx, ry, rth, rk, out[8], out[9], out[10], out[11], out[12])
+    cartesian_rows(out, rx, ry, rth, rk, out[8], out[9], out[10], out[11], out[12])
     bad_speed = False
     bad_kappa = False
     off = False
@@ -1347,24 +312,6 @@ def _stop_check(
     return OK
 
 
-#: Row order of the ``(13, N + 1)`` blocks the kernels fill, as :class:`Plan` fields.
-_PLAN_ROWS: tuple[str, ...] = (
-    "t",
-    "x",
-    "y",
-    "v",
-    "theta",
-    "kappa",
-    "a",
-    "s",
-    "s_dot",
-    "s_ddot",
-    "d",
-    "d_dot",
-    "d_ddot",
-)
-
-
 # ---------------------------------------------------------------------------------------- planner
 class FrenetPlanner:
     """Werling et al. (2010) sampling planner in the Frenet frame of the road's reference line.
@@ -1373,10 +320,16 @@ class FrenetPlanner:
     ----------
     config : PlannerConfig, optional
         Sampling, limits and weights.
+
+    Attributes
+    ----------
+    occupancy_cache : OccupancyCache
+        The prepared arrays of the occupancies :meth:`plan` checked last.
     """
 
     def __init__(self, config: PlannerConfig | None = None) -> None:
         self.config = PlannerConfig() if config is None else config
+        self.occupancy_cache = OccupancyCache()
         cfg = self.config
         n = cfg.n_steps
         self._t = (cfg.dt * np.arange(n + 1)).astype(np.float64)
@@ -1408,14 +361,14 @@ class FrenetPlanner:
         d_samples = [float(z) for z in road.lane_offsets]
         d_samples.append(float(ego.d))
         if cfg.n_lateral > 0 and hi >= lo:
-            d_samples.extend(_linspace(lo, hi, int(cfg.n_lateral)))
-        d_targets = _unique_sorted_list(d_samples, 0.05)
+            d_samples.extend(linspace(lo, hi, int(cfg.n_lateral)))
+        d_targets = unique_sorted_list(d_samples, 0.05)
         v0 = float(ego.s_dot)
         v_hi = min(cfg.v_max, max(reference_speed, v0) + cfg.speed_margin)
         v_samples = [min(reference_speed, cfg.v_max), min(max(v0, 0.0), cfg.v_max)]
         if cfg.n_speeds > 0:
-            v_samples.extend(_linspace(0.0, v_hi, int(cfg.n_speeds)))
-        v_targets = _unique_sorted_list(v_samples, 0.05)
+            v_samples.extend(linspace(0.0, v_hi, int(cfg.n_speeds)))
+        v_targets = unique_sorted_list(v_samples, 0.05)
         return d_targets, v_targets
 
     # ---------------------------------------------------------------------- plan
@@ -1467,7 +420,7 @@ class FrenetPlanner:
         weights = np.array(
             [cfg.k_j, cfg.k_t, cfg.k_d, cfg.k_lane, cfg.k_v, float(target_offset), v_ref]
         )
-        lat, lon, c_lat, c_lon = _candidate_profiles(
+        lat, lon, c_lat, c_lon = candidate_profiles(
             float(ego.s),
             float(ego.s_dot),
             float(ego.s_ddot),
@@ -1497,11 +450,11 @@ class FrenetPlanner:
                 cfg.curvature_min_speed,
                 road.d_min + cfg.road_margin,
                 road.d_max - cfg.road_margin,
-                _TOL,
+                TOL,
             ]
         )
         rx, ry, rth, rk = (np.ascontiguousarray(z, dtype=np.float64) for z in (rx, ry, rth, rk))
-        x, y, theta, reason = _evaluate_candidates(
+        x, y, theta, reason = evaluate_candidates(
             rx,
             ry,
             rth,
@@ -1515,7 +468,7 @@ class FrenetPlanner:
             0.5 * ego_length,
             0.5 * ego_width,
         )
-        arr = _occupancy_arrays(occupancy, cfg.dt)
+        arr = occupancy_arrays(occupancy, cfg.dt, self.occupancy_cache)
         collide, s_obs = collision_and_clearance(
             x,
             y,
@@ -1536,7 +489,7 @@ class FrenetPlanner:
         )
         # total cost k_lat C_lat + k_lon C_lon + k_obs s_obs, collisions marked in reason
         factors = np.array([cfg.k_lat, cfg.k_lon, cfg.k_obs])
-        cost, grid_T, grid_d, grid_v, best = _rank_candidates(
+        cost, grid_T, grid_d, grid_v, best = rank_candidates(
             reason, collide, s_obs, c_lat, c_lon, factors, T, d_t, v_t
         )
         cands = Candidates(
@@ -1563,14 +516,14 @@ class FrenetPlanner:
         rows[10] = d[it, idd]
         rows[11] = d_dot[it, idd]
         rows[12] = d_ddot[it, idd]
-        _cartesian_rows(
+        cartesian_rows(
             rows, rx[it, iv], ry[it, iv], rth[it, iv], rk[it, iv],
             rows[8], rows[9], rows[10], rows[11], rows[12],
         )  # fmt: skip
         rows[1] = x[best]  # the candidate's own pose (same formulas)
         rows[2] = y[best]
         rows[4] = theta[best]
-        return _make_plan(
+        return make_plan(
             rows,
             feasible=True,
             emergency=False,
@@ -1706,17 +659,17 @@ def emergency_stop_plan(
             cfg.curvature_min_speed,
             road.d_min + cfg.road_margin,
             road.d_max - cfg.road_margin,
-            _TOL,
+            TOL,
         ]
     )
-    arr = _occupancy_arrays(occupancy, cfg.dt) if occupancy is not None else _EMPTY_OCCUPANCY
+    arr = occupancy_arrays(occupancy, cfg.dt) if occupancy is not None else EMPTY_OCCUPANCY
     reason = _stop_check(
         rows, rx, ry, rth, rk, limits, 0.5 * ego_length, 0.5 * ego_width,
         occupancy is not None, arr.polygons, arr.normals, arr.centres, arr.radii,
         arr.group_start, arr.group_centre, arr.group_radius, arr.group_spread,
         cfg.collision_margin, cfg.dist_floor,
     )  # fmt: skip
-    return _make_plan(
+    return make_plan(
         rows,
         feasible=reason == OK,
         emergency=True,
@@ -1775,9 +728,9 @@ def first_conflict_steps(
     )
     active = np.ones(1, dtype=np.bool_)
     for i in range(occupancy.n_obstacles):
-        arr = _occupancy_arrays(occupancy.select([i]), cfg.dt)
+        arr = occupancy_arrays(occupancy.select([i]), cfg.dt)
 
-        def meets(k: int, arr: _OccupancyArrays = arr) -> bool:
+        def meets(k: int, arr: OccupancyArrays = arr) -> bool:
             x, y, th = (np.ascontiguousarray(p[:, : k + 1]) for p in pose)
             collide, _ = collision_and_clearance(
                 x, y, th, active, 0.5 * ego_length, 0.5 * ego_width, arr.polygons,

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safe_tube_env.planning.frenet import FrenetState
-from safe_tube_env.planning.frenet_planner import Plan
+from safe_tube_env.planning.planner_config import Plan
 
 __all__ = ["ReplanTolerance", "replan_start"]
 
