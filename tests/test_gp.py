@@ -21,7 +21,7 @@ from safe_tube_env.learning import (
     GPHyperparameters,
     state_residual,
 )
-from safe_tube_env.learning.gp import _neg_lml_and_grad, _sq_dist_groups, _SteppedLBFGSB
+from safe_tube_env.learning.likelihood import SteppedLBFGSB, neg_lml_and_grad, sq_dist_groups
 
 HYPER = GPHyperparameters(
     length_scales=np.array([[4.0, 0.8], [6.0, 1.5], [3.0, 0.5], [8.0, 1.0]]),
@@ -275,13 +275,13 @@ def test_fit_increases_lml_and_matches_sklearn() -> None:
 def test_lml_gradient_matches_finite_differences() -> None:
     rng = np.random.default_rng(2)
     X = DisturbanceGP().features(_states(rng, 30))
-    D = _sq_dist_groups(X, ((0,), (1, 2)))
+    D = sq_dist_groups(X, ((0,), (1, 2)))
     y = _g(_states(rng, 30))[:, 0] + 0.05 * rng.normal(size=30)
     p = np.log([3.0, 0.7, 0.02, 0.004])
-    _, grad = _neg_lml_and_grad(p, D, y)
+    _, grad = neg_lml_and_grad(p, D, y)
     eps = 1e-6
     num = [
-        (_neg_lml_and_grad(p + eps * e, D, y)[0] - _neg_lml_and_grad(p - eps * e, D, y)[0])
+        (neg_lml_and_grad(p + eps * e, D, y)[0] - neg_lml_and_grad(p - eps * e, D, y)[0])
         / (2 * eps)
         for e in np.eye(4)
     ]
@@ -320,13 +320,13 @@ def test_stepped_lbfgsb_equals_scipy_minimize(maxiter: int, start: str) -> None:
     """Same iterates as scipy.optimize.minimize(method="L-BFGS-B"), bit for bit."""
     rng = np.random.default_rng(8)
     X = DisturbanceGP().features(_states(rng, 40))
-    D = _sq_dist_groups(X, ((0,), (1, 2)))
+    D = sq_dist_groups(X, ((0,), (1, 2)))
     y = _g(_states(rng, 40))[:, 1] + 0.05 * rng.normal(size=40)
     lo = np.log([1e-2, 1e-2, 1e-8, 1e-6])
     hi = np.log([1e3, 1e3, 1e2, 1e1])
     p0 = np.log([3.0, 0.7, 0.02, 0.004]) if start == "inside" else np.log([3.0, 2e3, 0.02, 20.0])
     res = scipy.optimize.minimize(
-        _neg_lml_and_grad,
+        neg_lml_and_grad,
         p0,
         args=(D, y),
         jac=True,
@@ -334,7 +334,7 @@ def test_stepped_lbfgsb_equals_scipy_minimize(maxiter: int, start: str) -> None:
         bounds=list(zip(lo, hi, strict=True)),
         options={"maxiter": maxiter},
     )
-    run = _SteppedLBFGSB(lambda p: _neg_lml_and_grad(p, D, y), p0, lo, hi, maxiter)
+    run = SteppedLBFGSB(lambda p: neg_lml_and_grad(p, D, y), p0, lo, hi, maxiter)
     while not run.done:
         run.evaluate()
     np.testing.assert_array_equal(run.x, res.x)
@@ -354,7 +354,7 @@ def test_amortized_fits_equal_whole_fits_and_bound_each_update(
     most one output.
     """
     if not steppable:
-        monkeypatch.setattr(gp_module, "_STEPPABLE_LBFGSB", False)
+        monkeypatch.setattr(gp_module, "STEPPABLE_LBFGSB", False)
     kw: _FitSizes = {"n_max": 40, "min_points": 15, "refit_every": 60, "fit_max_points": 30}
     amort = DisturbanceGP(GPConfig(**kw, fit_evals_per_update=2, initial_fit_evals_per_update=4))
     whole = DisturbanceGP(GPConfig(**kw, **WHOLE))
@@ -363,7 +363,7 @@ def test_amortized_fits_equal_whole_fits_and_bound_each_update(
     x[:, 2:] = np.cumsum(0.1 * rng.normal(size=(400, 2)), axis=0) + np.array([8.0, 0.0])
     r = _g(x) + rng.uniform(-0.05, 0.05, (400, 4))
     evals, refactors = [0], [0]
-    lml, refactor = gp_module._neg_lml_and_grad, amort._refactor
+    lml, refactor = gp_module.neg_lml_and_grad, amort._refactor
 
     def counting_lml(*args: object) -> tuple[float, np.ndarray]:
         evals[0] += 1
@@ -373,7 +373,7 @@ def test_amortized_fits_equal_whole_fits_and_bound_each_update(
         refactors[0] += 1
         refactor(*args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(gp_module, "_neg_lml_and_grad", counting_lml)
+    monkeypatch.setattr(gp_module, "neg_lml_and_grad", counting_lml)
     monkeypatch.setattr(amort, "_refactor", counting_refactor)
     checked, was_fitting, hyper_at_trigger = 0, False, whole.hyperparameters
     for k in range(400):
