@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.geometry import _iris_kernels as _k
 from safe_tube_env.geometry.hpolytope import HPolytope
+from safe_tube_env.geometry.kernels.mvie import mvie_polygon
 
 FloatArray = NDArray[np.float64]
 
@@ -201,7 +201,7 @@ def maximum_volume_inscribed_ellipsoid(polytope: HPolytope, gap: float = 1e-10) 
     if polytope.dim == 2:
         if not HPolytope._trusted(A, b).is_bounded():
             raise ValueError("the polytope must be bounded")
-        z, ok = _k.mvie_polygon(A, b, gap)
+        z, ok = mvie_polygon(A, b, gap)
         if not ok:
             raise ValueError("the polytope must be bounded with a non-empty interior")
         C = np.array([[z[0], z[1]], [z[1], z[2]]])

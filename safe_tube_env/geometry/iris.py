@@ -1,7 +1,8 @@
 """Fast and safe 2-D IRIS (Deits & Tedrake 2015, "Computing large convex regions of obstacle-free
 space through semidefinite programming", WAFR), with required points and a domain.
 
-The loop runs in one compiled kernel (``_iris_kernels.iris_kernel``):
+The loop runs in one compiled kernel
+(:func:`~safe_tube_env.geometry.kernels.iris_loop.iris_kernel`):
 
 1. *Separating lines* (Deits & Tedrake Alg. 2): whiten with the current ellipse
    ``y = C^-1 (x - d)``; process obstacles by increasing whitened distance; the closest point of the
@@ -36,9 +37,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.geometry import _iris_kernels as _k
 from safe_tube_env.geometry.ellipsoid import Ellipsoid
 from safe_tube_env.geometry.hpolytope import HPolytope
+from safe_tube_env.geometry.kernels import iris_loop
 
 FloatArray = NDArray[np.float64]
 
@@ -120,11 +121,11 @@ class IrisRegion:
 
 
 _ERRORS = {
-    _k.ERR_SEED_OUTSIDE_DOMAIN: "seed is outside the domain",
-    _k.ERR_SEED_IN_OBSTACLE: "seed is inside (or on the boundary of) obstacle",
-    _k.ERR_DOMAIN_UNBOUNDED: "domain must be a bounded polytope",
-    _k.ERR_DOMAIN_EMPTY: "domain is empty or has an empty interior (or a zero row)",
-    _k.ERR_DEGENERATE_REGION: "the obstacle-free region around the seed has zero area",
+    iris_loop.ERR_SEED_OUTSIDE_DOMAIN: "seed is outside the domain",
+    iris_loop.ERR_SEED_IN_OBSTACLE: "seed is inside (or on the boundary of) obstacle",
+    iris_loop.ERR_DOMAIN_UNBOUNDED: "domain must be a bounded polytope",
+    iris_loop.ERR_DOMAIN_EMPTY: "domain is empty or has an empty interior (or a zero row)",
+    iris_loop.ERR_DEGENERATE_REGION: "the obstacle-free region around the seed has zero area",
 }
 
 _NO_C0 = np.eye(2)
@@ -209,7 +210,7 @@ def iris(
     if not (np.isfinite(RV).all() and np.isfinite(s).all() and np.isfinite(R).all()):
         raise ValueError("obstacles, seed and required_points must be finite")
     ws = options.warm_start
-    status, iters, kept, A, b, z, V, confl, _, area = _k.iris_kernel(
+    status, iters, kept, A, b, z, V, confl, _, area = iris_loop.iris_kernel(
         RV,
         RS,
         domain.A,
@@ -226,13 +227,13 @@ def iris(
     )
     if status < 0:
         msg = _ERRORS[status]
-        if status == _k.ERR_SEED_IN_OBSTACLE:
+        if status == iris_loop.ERR_SEED_IN_OBSTACLE:
             msg += f" {int(np.flatnonzero(confl)[0])}"
         raise ValueError(msg)
     conflicting = tuple(int(i) for i in np.flatnonzero(confl))
-    if status == _k.CONFLICT:
+    if status == iris_loop.CONFLICT:
         st = f"conflict:{kept}"
-    elif status == _k.MAX_ITER:
+    elif status == iris_loop.MAX_ITER:
         st = "max_iterations"
     else:
         st = "ok"

@@ -34,8 +34,9 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from safe_tube_env.geometry._iris_kernels import _jit, convex_hull
 from safe_tube_env.geometry.hpolytope import HPolytope
+from safe_tube_env.geometry.kernels.hull import convex_hull
+from safe_tube_env.geometry.kernels.jit import jit
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -43,7 +44,7 @@ BoolArray = NDArray[np.bool_]
 __all__ = ["separating_halfplane", "time_windowed_faces"]
 
 
-@_jit
+@jit
 def _best_over_edges(E: FloatArray, PH: FloatArray, O: FloatArray, out: FloatArray) -> None:
     """Try the unit normals (both signs) of the edges of polygon ``E`` as separating directions.
 
@@ -73,7 +74,7 @@ def _best_over_edges(E: FloatArray, PH: FloatArray, O: FloatArray, out: FloatArr
                 out[2] = omin - pmax
 
 
-@_jit
+@jit
 def _separators(
     PV: FloatArray, RV: FloatArray, RS: NDArray[np.int64], which: NDArray[np.int64]
 ) -> FloatArray:
