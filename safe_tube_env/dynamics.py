@@ -22,7 +22,10 @@ away before the car moves, ``l = (v + a dt)^2 / (2 a)`` if ``v + a dt > 0`` and 
 otherwise. The update is exact, finite everywhere (no division by zero at ``v = 0`` or
 ``a >= 0``) and continuously differentiable in ``v`` across ``v = 0`` at ``a > 0``.
 
-This module is pure numpy; it imports no gymnasium.
+:func:`sinc` and :func:`sinc_prime` act on arrays; :func:`sinc_scalar` and
+:func:`sinc_prime_scalar` are their compiled (numba) scalar forms, the one copy the compiled
+kernels of the road, the MPC and the environment call. This module is numpy and numba; it
+imports no gymnasium.
 """
 
 from __future__ import annotations
@@ -30,12 +33,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["KinematicBicycle", "sinc", "sinc_prime"]
+__all__ = ["KinematicBicycle", "sinc", "sinc_prime", "sinc_prime_scalar", "sinc_scalar"]
 
 _SERIES_EPS = 1e-4
 
@@ -77,6 +81,46 @@ def sinc_prime(phi: ArrayLike) -> FloatArray:
     closed = (safe * np.cos(safe) - np.sin(safe)) / safe**2
     series = -phi / 3.0 + phi**3 / 30.0
     return np.where(small, series, closed)
+
+
+@numba.njit(cache=True, nogil=True)
+def sinc_scalar(phi: float) -> float:
+    """:func:`sinc` of a scalar, compiled: ``sin(y) / y`` with ``y = pi (phi / pi)``.
+
+    The same operations as ``np.sinc(phi / pi)`` (``1e-20`` in place of a zero ``y``, so the
+    value at 0 is 1), hence bitwise equal to :func:`sinc`. ``sinc_scalar.py_func`` is the same
+    function in plain Python.
+
+    Parameters
+    ----------
+    phi : float
+        Angle, rad.
+
+    Returns
+    -------
+    float
+    """
+    x = phi / math.pi
+    y = math.pi * (x if x != 0.0 else 1.0e-20)
+    return math.sin(y) / y
+
+
+@numba.njit(cache=True, nogil=True)
+def sinc_prime_scalar(phi: float) -> float:
+    """:func:`sinc_prime` of a scalar, compiled (the same series switch at ``|phi| < 1e-4``).
+
+    Parameters
+    ----------
+    phi : float
+        Angle, rad.
+
+    Returns
+    -------
+    float
+    """
+    if abs(phi) < _SERIES_EPS:
+        return -phi / 3.0 + phi**3 / 30.0
+    return (phi * math.cos(phi) - math.sin(phi)) / (phi * phi)
 
 
 @dataclass(frozen=True)
@@ -178,10 +222,7 @@ class KinematicBicycle:
             ell = v * dt + 0.5 * a * dt * dt
         phi = 0.5 * kappa * ell
         psi = th + phi
-        # numpy's sinc(phi / pi) = sin(y) / y with y = pi * (phi / pi), 1e-20 at 0
-        y = phi / math.pi
-        y = math.pi * (y if y != 0.0 else 1.0e-20)
-        s = ell * (math.sin(y) / y)
+        s = ell * sinc_scalar.py_func(phi)  # numpy's sinc(phi / pi), in Python floats
         return np.array(
             (px + s * math.cos(psi), py + s * math.sin(psi), max(v_next_free, 0.0), th + 2.0 * phi)
         )

@@ -22,6 +22,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from safe_tube_env.dynamics import sinc_scalar
 from safe_tube_env.geometry.shapes import _distance_one_to_many
 from safe_tube_env.road.reference_line import ReferenceLine
 
@@ -59,13 +60,6 @@ def reference_arrays(ref: ReferenceLine) -> tuple[FloatArray, FloatArray, FloatA
 
 
 @nb.njit(cache=True)
-def _sinc(phi: float) -> float:
-    x = phi / math.pi
-    y = math.pi * (x if x != 0.0 else 1.0e-20)
-    return math.sin(y) / y
-
-
-@nb.njit(cache=True)
 def frenet_project(
     pose0: FloatArray, kappa: FloatArray, length: FloatArray, s0: FloatArray, x: float, y: float
 ) -> tuple[float, float]:
@@ -95,7 +89,7 @@ def frenet_project(
         sig_c = min(max(sig, lo), hi)
         sq = min(max(sig_c, -1e9), 1e9)
         half = 0.5 * k * sq
-        r = sq * _sinc(half)
+        r = sq * sinc_scalar(half)
         qx = x0 + r * math.cos(th0 + half)
         qy = y0 + r * math.sin(th0 + half)
         dist2 = (x - qx) ** 2 + (y - qy) ** 2

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.dynamics import sinc
+from safe_tube_env.dynamics import sinc, sinc_scalar
 
 FloatArray = NDArray[np.float64]
 
@@ -89,14 +89,6 @@ def _arc_pose(
 
 
 @numba.njit(cache=True, nogil=True)
-def _sinc_scalar(phi: float) -> float:
-    """``sin(phi) / phi`` exactly as ``np.sinc(phi / pi)`` computes it (``1`` at ``0``)."""
-    x = phi / math.pi
-    y = math.pi * (x if x != 0.0 else 1.0e-20)
-    return math.sin(y) / y
-
-
-@numba.njit(cache=True, nogil=True)
 def project_point(table: FloatArray, px: float, py: float) -> tuple[float, float]:
     """Frenet ``(s, d)`` (m) of the point ``(px, py)`` (m): the global closest point.
 
@@ -137,7 +129,7 @@ def project_point(table: FloatArray, px: float, py: float) -> tuple[float, float
         if sq > 1e9:
             sq = 1e9
         half = 0.5 * k * sq
-        r = sq * _sinc_scalar(half)
+        r = sq * sinc_scalar(half)
         qx = x0 + r * math.cos(th0 + half)
         qy = y0 + r * math.sin(th0 + half)
         dist2 = (px - qx) ** 2 + (py - qy) ** 2
@@ -183,7 +175,7 @@ def evaluate_point(table: FloatArray, s: float) -> tuple[float, float, float, fl
     th0 = table[i, 2]
     sigma = s - table[i, 6]
     half = 0.5 * k * sigma
-    r = sigma * _sinc_scalar(half)
+    r = sigma * sinc_scalar(half)
     return (
         table[i, 0] + r * math.cos(th0 + half),
         table[i, 1] + r * math.sin(th0 + half),

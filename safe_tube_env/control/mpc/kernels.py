@@ -11,6 +11,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from safe_tube_env.dynamics import sinc_prime_scalar, sinc_scalar
+
 FloatArray = NDArray[np.float64]
 
 __all__ = [
@@ -127,22 +129,6 @@ def tighten_kernel(
 
 
 @numba.njit(cache=True, nogil=True)
-def _sinc_scalar(phi: float) -> float:
-    """:func:`~safe_tube_env.dynamics.sinc` of a scalar."""
-    if phi == 0.0:
-        return 1.0
-    return math.sin(phi) / phi
-
-
-@numba.njit(cache=True, nogil=True)
-def _sinc_prime_scalar(phi: float) -> float:
-    """:func:`~safe_tube_env.dynamics.sinc_prime` of a scalar (same series switch)."""
-    if abs(phi) < 1e-4:
-        return -phi / 3.0 + phi**3 / 30.0
-    return (phi * math.cos(phi) - math.sin(phi)) / (phi * phi)
-
-
-@numba.njit(cache=True, nogil=True)
 def linearize_kernel(
     xr: FloatArray, ur: FloatArray, dt: float, wheelbase: float, out: FloatArray
 ) -> None:
@@ -176,8 +162,8 @@ def linearize_kernel(
         ell = v * dt + 0.5 * a * dt * dt
         phi = 0.5 * kappa * ell
         psi = th + phi
-        S = _sinc_scalar(phi)
-        Sp = _sinc_prime_scalar(phi)
+        S = sinc_scalar(phi)
+        Sp = sinc_prime_scalar(phi)
         c = math.cos(psi)
         sn = math.sin(psi)
         # d_pos(dl, dphi, dth) of KinematicBicycle.jacobians
@@ -213,7 +199,7 @@ def linearize_kernel(
             ell_s = ell
         phi_s = 0.5 * kappa * ell_s
         psi_s = th + phi_s
-        s_s = ell_s * _sinc_scalar(phi_s)
+        s_s = ell_s * sinc_scalar(phi_s)
         out[k, 12] = xr[k, 0] + s_s * math.cos(psi_s) - xr[k + 1, 0]
         out[k, 13] = xr[k, 1] + s_s * math.sin(psi_s) - xr[k + 1, 1]
         out[k, 14] = max(v_next_free, 0.0) - xr[k + 1, 2]
