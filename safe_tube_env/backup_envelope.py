@@ -38,6 +38,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safe_tube_env.geometry.kernels.separation import edges_separate
 from safe_tube_env.perception import PerceivedObstacle
 from safe_tube_env.road.reference_line import ReferenceLine, evaluate_point
 
@@ -303,25 +304,9 @@ def _envelope_kernel(
 
 
 @numba.njit(cache=True, nogil=True)
-def _separated(p: FloatArray, q: FloatArray) -> bool:
-    """Whether an edge normal of convex CCW quad ``p`` separates it from quad ``q``."""
-    for e in range(4):
-        ex = p[(e + 1) % 4, 0] - p[e, 0]
-        ey = p[(e + 1) % 4, 1] - p[e, 1]
-        # outward normal of a CCW edge is (ey, -ex); q is separated if all of it is outside
-        ref = ey * p[e, 0] - ex * p[e, 1]
-        lo = math.inf
-        for r in range(4):
-            lo = min(lo, ey * q[r, 0] - ex * q[r, 1])
-        if lo > ref:
-            return True
-    return False
-
-
-@numba.njit(cache=True, nogil=True)
 def _any_overlap(rect: FloatArray, polys: FloatArray) -> bool:
     for p in range(polys.shape[0]):
-        if not (_separated(rect, polys[p]) or _separated(polys[p], rect)):
+        if not (edges_separate(rect, polys[p], 0.0) or edges_separate(polys[p], rect, 0.0)):
             return True
     return False
 

@@ -13,6 +13,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safe_tube_env.geometry.kernels.separation import edges_separate
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -183,32 +185,13 @@ def _seg_dist2(px: float, py: float, ax: float, ay: float, bx: float, by: float)
 
 
 @nb.njit(cache=True)
-def _separated_along_edges(p: FloatArray, q: FloatArray) -> bool:
-    k = p.shape[0]
-    for i in range(k):
-        j = (i + 1) % k
-        nx, ny = -(p[j, 1] - p[i, 1]), p[j, 0] - p[i, 0]
-        pmin, pmax = np.inf, -np.inf
-        for v in range(k):
-            x = nx * p[v, 0] + ny * p[v, 1]
-            pmin, pmax = min(pmin, x), max(pmax, x)
-        qmin, qmax = np.inf, -np.inf
-        for v in range(q.shape[0]):
-            x = nx * q[v, 0] + ny * q[v, 1]
-            qmin, qmax = min(qmin, x), max(qmax, x)
-        if pmax < qmin or qmax < pmin:
-            return True
-    return False
-
-
-@nb.njit(cache=True)
 def _distance_one_to_many(p: FloatArray, qs: FloatArray) -> FloatArray:
     out = np.empty(qs.shape[0])
     k = p.shape[0]
     for n in range(qs.shape[0]):
         q = qs[n]
         m = q.shape[0]
-        if not (_separated_along_edges(p, q) or _separated_along_edges(q, p)):
+        if not (edges_separate(p, q, 0.0) or edges_separate(q, p, 0.0)):
             out[n] = 0.0
             continue
         best = np.inf

@@ -12,6 +12,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from safe_tube_env.geometry.kernels.separation import axis_separates
 from safe_tube_env.prediction import Occupancy
 
 FloatArray = NDArray[np.float64]
@@ -307,37 +308,19 @@ def _rect_separated(
     margin: float,
 ) -> bool:
     """SAT: is the oriented rectangle separated (by more than ``margin``) from the quad?"""
-    # rectangle corners
-    rx = np.empty(4)
-    ry = np.empty(4)
+    rect = np.empty((4, 2))
     sl = (1.0, 1.0, -1.0, -1.0)
     sw = (-1.0, 1.0, 1.0, -1.0)
     for i in range(4):
         dx = sl[i] * hl
         dy = sw[i] * hw
-        rx[i] = cx + dx * c - dy * s
-        ry[i] = cy + dx * s + dy * c
+        rect[i, 0] = cx + dx * c - dy * s
+        rect[i, 1] = cy + dx * s + dy * c
     # axes of the rectangle: (c, s) and (-s, c); of the quad: its unit edge normals
-    for ax in range(6):
-        if ax == 0:
-            nx, ny = c, s
-        elif ax == 1:
-            nx, ny = -s, c
-        else:
-            nx = normals[ax - 2, 0]
-            ny = normals[ax - 2, 1]
-        pmin = np.inf
-        pmax = -np.inf
-        qmin = np.inf
-        qmax = -np.inf
-        for i in range(4):
-            p = rx[i] * nx + ry[i] * ny
-            pmin = min(pmin, p)
-            pmax = max(pmax, p)
-            q = poly[i, 0] * nx + poly[i, 1] * ny
-            qmin = min(qmin, q)
-            qmax = max(qmax, q)
-        if pmax + margin < qmin or qmax + margin < pmin:
+    if axis_separates(rect, poly, c, s, margin) or axis_separates(rect, poly, -s, c, margin):
+        return True
+    for e in range(4):
+        if axis_separates(rect, poly, normals[e, 0], normals[e, 1], margin):
             return True
     return False
 

@@ -3,6 +3,7 @@
 * :mod:`~safe_tube_env.geometry.kernels.jit`: the compile options;
 * :mod:`~safe_tube_env.geometry.kernels.hull`: convex hulls;
 * :mod:`~safe_tube_env.geometry.kernels.polygon`: polygon distances, clipping, separating lines;
+* :mod:`~safe_tube_env.geometry.kernels.separation`: the separating-axis test;
 * :mod:`~safe_tube_env.geometry.kernels.mvie`: the maximum-volume inscribed ellipse;
 * :mod:`~safe_tube_env.geometry.kernels.iris_loop`: the whole IRIS loop.
 
