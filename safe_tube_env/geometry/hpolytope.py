@@ -14,6 +14,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
+from safe_tube_env.geometry.kernels.hull import convex_hull
+
 FloatArray = NDArray[np.float64]
 
 __all__ = ["HPolytope", "SupportFunctionSet"]
@@ -35,32 +37,12 @@ def _as_finite(x: ArrayLike, name: str) -> FloatArray:
 
 
 def _hull_2d(points: FloatArray) -> FloatArray:
-    """Convex hull of 2-D points, CCW, no repeated or collinear vertices (Andrew's monotone chain).
+    """Convex hull of 2-D points, CCW, no repeated or collinear vertices (:func:`convex_hull`).
 
     Returns between 1 and ``len(points)`` vertices: a single point or the two ends of a segment when
     the input is degenerate.
     """
-    pts = np.unique(points, axis=0)  # sorted lexicographically (x, then y)
-    if len(pts) <= 2:
-        return pts
-
-    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    lower: list[FloatArray] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
-            lower.pop()
-        lower.append(p)
-    upper: list[FloatArray] = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
-            upper.pop()
-        upper.append(p)
-    hull = np.array(lower[:-1] + upper[:-1])
-    if len(hull) == 0:
-        return pts[:1]
-    return hull
+    return convex_hull(np.ascontiguousarray(points, dtype=np.float64))
 
 
 class HPolytope:
