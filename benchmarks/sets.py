@@ -57,8 +57,8 @@ from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from safe_tube_env.control.invariant import (
-    _invariance_gamma,
     hrep_by_projection,
+    invariance_gamma,
     mrpi_parameters,
     mrpi_zonotope,
 )
@@ -230,7 +230,7 @@ def bench_reduction(mpc: TubeMPC, v: float, th: float) -> dict[str, Any]:
         r = centered(S, D) / hz
         slack = S.support(D) - S.linear_map(A).support(D) - Wl.support(D)
         W0 = Zonotope(np.zeros(4), Wl.generators)
-        gamma = _invariance_gamma(A, S.generators, W0.generators)
+        gamma = invariance_gamma(A, S.generators, W0.generators)
         rows.append(
             {
                 "max_order": order,
@@ -251,7 +251,7 @@ def bench_reduction(mpc: TubeMPC, v: float, th: float) -> dict[str, Any]:
     W0g = Zonotope(np.zeros(4), Wl.generators).generators
     for order in (2.0, 4.0, 6.0, 8.0):
         Zg = Z.order_reduction(order)
-        g = _invariance_gamma(A, Zg.generators, W0g)
+        g = invariance_gamma(A, Zg.generators, W0g)
         rec: dict[str, Any] = {"max_order": order, "gamma": g}
         if np.isfinite(g):
             r = centered(Zg.scale(max(1.0, g)), D) / hz

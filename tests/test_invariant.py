@@ -253,10 +253,10 @@ def test_reduced_mrpi_is_tight_for_the_bicycle() -> None:
             assert ratio.mean() <= prev + 1e-9  # more generators never hurt
         prev = ratio.mean()
     # the Girard box reduction of Z is not contracted by A_K on some facet
-    from safe_tube_env.control.invariant import _invariance_gamma
+    from safe_tube_env.control.invariant import invariance_gamma
 
     Zg = Z.order_reduction(4.0)
-    assert not np.isfinite(_invariance_gamma(AK, Zg.generators, W.generators))
+    assert not np.isfinite(invariance_gamma(AK, Zg.generators, W.generators))
 
 
 def test_reduction_merges_parallel_generators_exactly() -> None:

@@ -194,7 +194,7 @@ def test_config_validation_and_dt_mismatch() -> None:
 
 def test_fused_kernel_matches_numpy_reference() -> None:
     from safe_tube_env.planning.candidates import check_arrays, evaluate_candidates
-    from safe_tube_env.planning.frenet import _frenet_to_cartesian_arrays
+    from safe_tube_env.planning.frenet import frenet_to_cartesian_arrays
 
     cfg = PlannerConfig()
     rng = np.random.default_rng(5)
@@ -215,7 +215,7 @@ def test_fused_kernel_matches_numpy_reference() -> None:
     )
     lon = (slice(None), None, slice(None), slice(None))
     lat = (slice(None), slice(None), None, slice(None))
-    c = _frenet_to_cartesian_arrays(
+    c = frenet_to_cartesian_arrays(
         rx[lon],
         ry[lon],
         rth[lon],
@@ -468,7 +468,7 @@ def test_first_conflict_steps_match_brute_force_per_obstacle() -> None:
 
 def test_emergency_stop_plan_matches_numpy_formulas() -> None:
     from safe_tube_env.planning.candidates import check_arrays
-    from safe_tube_env.planning.frenet import _frenet_to_cartesian_arrays
+    from safe_tube_env.planning.frenet import frenet_to_cartesian_arrays
     from safe_tube_env.planning.polynomials import polyval, quintic_coefficients
 
     cfg = PlannerConfig()
@@ -499,7 +499,7 @@ def test_emergency_stop_plan_matches_numpy_formulas() -> None:
         else:
             d, d_dot, d_ddot = np.full(t.shape, ego.d), np.zeros(t.shape), np.zeros(t.shape)
         rx, ry, rth, rk = ref.evaluate(ego.s + sigma)
-        cart = _frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
+        cart = frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
         for name, want in (
             ("t", t),
             ("s", ego.s + sigma),

@@ -62,6 +62,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "hrep_by_projection",
+    "invariance_gamma",
     "mrpi_parameters",
     "mrpi_zonotope",
     "reduce_rpi_zonotope",
@@ -224,7 +225,7 @@ def _facet_normals(G: FloatArray) -> FloatArray:
     return np.asarray(N[ok] / nrm[ok, None])
 
 
-def _invariance_gamma(A: FloatArray, G_z: FloatArray, G_w: FloatArray) -> float:
+def invariance_gamma(A: FloatArray, G_z: FloatArray, G_w: FloatArray) -> float:
     """Smallest ``gamma`` with ``A (gamma Z0) ⊕ W0 ⊆ gamma Z0`` for ``Z0 = G_z B``, ``W0 = G_w B``.
 
     Exact by the facet normals ``f`` of a full-dimensional ``Z0``:
@@ -396,7 +397,7 @@ def reduce_rpi_zonotope(
         size = lam * np.linalg.norm(T, axis=0)
         big = size > 1e-12 * float(np.max(size))
         Gs = T[:, big] * lam[big]
-        gamma = _invariance_gamma(A, Gs, G_w)
+        gamma = invariance_gamma(A, Gs, G_w)
         if not np.isfinite(gamma):
             continue
         Gs = Gs * (gamma * (1.0 + 1e-12))

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safe_tube_env.dynamics import sinc_scalar
-from safe_tube_env.geometry.shapes import _distance_one_to_many
+from safe_tube_env.geometry.shapes import distance_one_to_many
 from safe_tube_env.road.reference_line import ReferenceLine
 
 FloatArray = NDArray[np.float64]
@@ -167,7 +167,7 @@ def ego_contacts(
             for j in range(4):
                 cars[i, j, 0] = states[i, 0] + (hli * sl[j] * ci - hwi * sw[j] * si)
                 cars[i, j, 1] = states[i, 1] + (hli * sl[j] * si + hwi * sw[j] * ci)
-        gaps = _distance_one_to_many(ego, cars)
+        gaps = distance_one_to_many(ego, cars)
         out[0] = 1.0 if np.any(gaps <= 0.0) else 0.0
         out[1] = gaps.min()
     else:

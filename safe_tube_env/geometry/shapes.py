@@ -20,6 +20,7 @@ BoolArray = NDArray[np.bool_]
 
 __all__ = [
     "box_polygon",
+    "distance_one_to_many",
     "polygon_distance",
     "polygon_distance_one_to_many",
     "polygons_overlap",
@@ -185,7 +186,21 @@ def _seg_dist2(px: float, py: float, ax: float, ay: float, bx: float, by: float)
 
 
 @nb.njit(cache=True)
-def _distance_one_to_many(p: FloatArray, qs: FloatArray) -> FloatArray:
+def distance_one_to_many(p: FloatArray, qs: FloatArray) -> FloatArray:
+    """Compiled body of :func:`polygon_distance_one_to_many`, callable from compiled code.
+
+    Parameters
+    ----------
+    p : ndarray, shape (k, 2)
+        Convex polygon, m (float64).
+    qs : ndarray, shape (n, m, 2)
+        Convex polygons, m (float64).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Distances, m (0 where the polygons overlap).
+    """
     out = np.empty(qs.shape[0])
     k = p.shape[0]
     for n in range(qs.shape[0]):
@@ -223,6 +238,6 @@ def polygon_distance_one_to_many(p: ArrayLike, qs: ArrayLike) -> FloatArray:
     ndarray, shape (n,)
         Distance, m.
     """
-    return _distance_one_to_many(
+    return distance_one_to_many(
         np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(qs, dtype=np.float64)
     )

@@ -118,7 +118,7 @@ def evaluate_candidates(
 ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
     """Fused Frenet -> Cartesian conversion and kinematic/road checks of all candidates.
 
-    Same formulas as :func:`safe_tube_env.planning.frenet._frenet_to_cartesian_arrays` and the
+    Same formulas as :func:`safe_tube_env.planning.frenet.frenet_to_cartesian_arrays` and the
     same checks, in the same priority, as :func:`check_arrays` (which the tests compare with).
 
     Parameters
@@ -441,7 +441,7 @@ def cartesian_rows(
     d_dot: FloatArray,
     d_ddot: FloatArray,
 ) -> None:
-    """:func:`~safe_tube_env.planning.frenet._frenet_to_cartesian_arrays` of one trajectory.
+    """:func:`~safe_tube_env.planning.frenet.frenet_to_cartesian_arrays` of one trajectory.
 
     Writes ``x, y, v, theta, kappa, a`` to the rows 1..6 of ``out`` (shape (13, N + 1), the row
     order of :data:`_PLAN_ROWS`); the inputs have shape (N + 1,).

@@ -39,7 +39,13 @@ from safe_tube_env.road.reference_line import (
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["CartesianState", "FrenetState", "cartesian_to_frenet", "frenet_to_cartesian"]
+__all__ = [
+    "CartesianState",
+    "FrenetState",
+    "cartesian_to_frenet",
+    "frenet_to_cartesian",
+    "frenet_to_cartesian_arrays",
+]
 
 _V_EPS = 1e-9
 _FIELDS = ("s", "s_dot", "s_ddot", "d", "d_dot", "d_ddot")
@@ -165,10 +171,10 @@ def frenet_to_cartesian(
         *(np.asarray(z, dtype=float) for z in (s, s_dot, s_ddot, d, d_dot, d_ddot))
     )
     rx, ry, rth, rk = reference.evaluate(s)
-    return _frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
+    return frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
 
 
-def _frenet_to_cartesian_arrays(
+def frenet_to_cartesian_arrays(
     rx: FloatArray,
     ry: FloatArray,
     rth: FloatArray,
