@@ -34,6 +34,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check safe_tube_env tests benchmarks
 	$(VENV)/bin/ruff format --check safe_tube_env tests benchmarks
 	$(VENV)/bin/mypy safe_tube_env tests benchmarks
+	$(VENV)/bin/lint-imports --no-cache
 
 # API reference (Sphinx, autodoc + numpydoc), warnings are errors.
 DOCS_STAMP := $(VENV)/.docs-stamp
