@@ -83,8 +83,8 @@ def solve_points(
 ) -> None:  # pragma: no cover - compiled
     """Prediction at one input xq for every output j (R&W Alg. 2.1, lines 4-6).
 
-    V[j, :n] = L_j^{-1} k_j(X, xq), mu[j] = V[j] . z[j] and the observation variance
-    var[j] = k_j(xq, xq) - |V[j]|^2 + sn2[j].
+    ``V[j, :n] = L_j^{-1} k_j(X, xq)``, ``mu[j] = V[j] . z[j]`` and the observation variance
+    ``var[j] = k_j(xq, xq) - |V[j]|^2 + sn2[j]``.
     """
     for j in range(U.shape[0]):
         w = V[j]
@@ -116,8 +116,8 @@ def append_point(
 ) -> None:  # pragma: no cover - compiled
     """Rank-one extension of every factor by the point (xf, y); O(m n) given the solves.
 
-    V, mu, var must hold the prediction at xf from the first n points (``solve_points``):
-    the new row of L_j is [V[j, :n], sqrt(sf2 + sn2 - |V[j]|^2)].
+    ``V``, ``mu``, ``var`` must hold the prediction at ``xf`` from the first ``n`` points
+    (:func:`solve_points`): the new row of ``L_j`` is ``[V[j, :n], sqrt(sf2 + sn2 - |V[j]|^2)]``.
     """
     m = U.shape[0]
     for j in range(m):

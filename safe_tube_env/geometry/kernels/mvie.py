@@ -134,7 +134,7 @@ def mvie2d(
     t0: float = 1.0,
     mu: float = 10.0,
 ) -> tuple[FloatArray, bool, int]:
-    """Maximum-area ellipse {C u + d : |u| <= 1} inside {A[:m] x <= b[:m]} (2-D).
+    """Maximum-area ellipse ``{C u + d : |u| <= 1}`` inside ``{A[:m] x <= b[:m]}`` (2-D).
 
     Barrier method (Boyd & Vandenberghe §11.3; Vandenberghe, Boyd & Wu 1998 for max-det):
     minimize ``-t log det C - sum_i log((b_i - a_i^T d)^2 - ||C a_i||^2)`` (the self-concordant
