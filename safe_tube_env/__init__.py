@@ -5,8 +5,9 @@ Importing the package registers the Gymnasium environments ``SafeTube-v0`` (pass
 ``SafeTube-Intersection-v0``, ``SafeTube-Curve-v0`` and ``SafeTube-Random-v0``;
 ``gymnasium.make("SafeTube-v0", scenario="commonroad", scenario_file=PATH)`` replays a
 CommonRoad scenario file (``docs/commonroad.md``).
-The core math modules (dynamics, geometry, prediction, planning, learning, control) import no
-gymnasium; the registration below is the only reason this file imports it.
+The core math modules (dynamics, geometry, road, perception, prediction, planning, learning,
+control, backup_envelope) import no gymnasium (``tests/test_layering.py``); the registration
+below is the only reason this file imports it.
 
 Docstrings cite the design document as "DESIGN §N": its section N, in ``docs/design.md``.
 """

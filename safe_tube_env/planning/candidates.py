@@ -40,6 +40,18 @@ __all__ = [
 
 # ------------------------------------------------------------------------------- helper functions
 def unique_sorted(values: FloatArray, tol: float) -> FloatArray:
+    """Sorted values, each more than ``tol`` above the previous one kept.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,)
+    tol : float
+        Smallest gap between kept values (same unit as ``values``).
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
     v = np.sort(np.asarray(values, dtype=float))
     if v.size == 0:
         return v

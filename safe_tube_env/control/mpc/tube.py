@@ -102,6 +102,18 @@ def error_in_tube(
 
 
 def wrap_angle(angle: FloatArray | float) -> FloatArray:
+    """Angles wrapped to ``[-pi, pi)``.
+
+    Parameters
+    ----------
+    angle : ndarray or float, shape (...)
+        Angles, rad.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Wrapped angles, rad.
+    """
     return np.asarray(np.mod(np.asarray(angle) + np.pi, 2.0 * np.pi) - np.pi)
 
 
@@ -175,6 +187,22 @@ def _box_status(lo: FloatArray, hi: FloatArray) -> int:
 
 
 def box_of(W: DisturbanceLike) -> tuple[FloatArray, FloatArray]:
+    """The box ``[lo, hi]`` of a disturbance bound (a zonotope's box hull).
+
+    Parameters
+    ----------
+    W : BoxBound, Zonotope or tuple of two array_like
+        Disturbance on ``[p_x, p_y, v, theta]`` per step (m, m, m/s, rad).
+
+    Returns
+    -------
+    lo, hi : ndarray, shape (4,)
+
+    Raises
+    ------
+    ValueError
+        If the box is not of shape (4,), has ``lo > hi`` somewhere, or is not finite.
+    """
     if isinstance(W, Zonotope):
         return W.box_hull()
     if isinstance(W, tuple):

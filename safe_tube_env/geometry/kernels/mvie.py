@@ -20,6 +20,23 @@ __all__ = ["interior_start", "mvie2d", "mvie_polygon", "mvie_value"]
 # ----------------------------------------------------------------------------- 2-D MVIE
 @jit
 def mvie_value(z: FloatArray, A: FloatArray, b: FloatArray, m: int, t: float) -> float:
+    """Barrier objective of :func:`mvie2d` at ``z`` (``inf`` outside the domain).
+
+    Parameters
+    ----------
+    z : ndarray, shape (5,)
+        ``[p, q, r, d1, d2]``: the ellipse ``{C u + d}`` with ``C = [[p, q], [q, r]]``.
+    A, b : ndarray, shapes (>= m, 2), (>= m,)
+        Half-planes ``A x <= b`` (the first ``m`` rows are used).
+    m : int
+        Number of half-planes.
+    t : float
+        Barrier weight of the log-determinant.
+
+    Returns
+    -------
+    float
+    """
     p, q, r, d1, d2 = z[0], z[1], z[2], z[3], z[4]
     D = p * r - q * q
     if p <= 0.0 or D <= 0.0:
