@@ -14,7 +14,7 @@ import pytest
 
 from safe_tube_env.control.mpc import MPCConfig
 from safe_tube_env.perception import PerceivedObstacle, Perception
-from safe_tube_env.planning.reference_line import ReferenceLine, Road, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Road, Segment
 from safe_tube_env.shield import (
     LADDER,
     RULE_NAMES,

@@ -31,15 +31,21 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.planning.reference_line import (
+from safe_tube_env.road.reference_line import (
     ReferenceLine,
-    _evaluate_point,
-    _project_point,
+    evaluate_point,
+    project_point,
 )
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["CartesianState", "FrenetState", "cartesian_to_frenet", "frenet_to_cartesian"]
+__all__ = [
+    "CartesianState",
+    "FrenetState",
+    "cartesian_to_frenet",
+    "frenet_to_cartesian",
+    "frenet_to_cartesian_arrays",
+]
 
 _V_EPS = 1e-9
 _FIELDS = ("s", "s_dot", "s_ddot", "d", "d_dot", "d_ddot")
@@ -165,10 +171,10 @@ def frenet_to_cartesian(
         *(np.asarray(z, dtype=float) for z in (s, s_dot, s_ddot, d, d_dot, d_ddot))
     )
     rx, ry, rth, rk = reference.evaluate(s)
-    return _frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
+    return frenet_to_cartesian_arrays(rx, ry, rth, rk, s_dot, s_ddot, d, d_dot, d_ddot)
 
 
-def _frenet_to_cartesian_arrays(
+def frenet_to_cartesian_arrays(
     rx: FloatArray,
     ry: FloatArray,
     rth: FloatArray,
@@ -301,8 +307,8 @@ def _cartesian_to_frenet_point(
 
     Returns ``s, s_dot, s_ddot, d, d_dot, d_ddot`` and whether ``1 - kappa_r d > 0`` (or NaN).
     """
-    s, d = _project_point(table, x, y)
-    _, _, rth, rk = _evaluate_point(table, s)
+    s, d = project_point(table, x, y)
+    _, _, rth, rk = evaluate_point(table, s)
     one_kd = 1.0 - rk * d
     if one_kd <= 0.0:
         return s, 0.0, 0.0, d, 0.0, 0.0, False

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from safe_tube_env.control.mpc import NominalMPC, TubeMPC, TubeSet, _tube_bounds
+from safe_tube_env.control.mpc import NominalMPC, TubeMPC, TubeSet, tube_bounds
 from safe_tube_env.geometry import HPolytope, iris
 from safe_tube_env.geometry.shapes import rectangle_corners
 from safe_tube_env.geometry.windowed_region import time_windowed_faces
@@ -218,7 +218,7 @@ def plan_footprint(
     ts = tube(setup, mpc, max(float(x[2]), 0.0), float(x[3]), W)
     if ts is None:
         return length, width
-    _, _, spread_lo, spread_hi = _tube_bounds(ts.Z_local.center, ts.Z_local.generators, setup.mpc)
+    _, _, spread_lo, spread_hi = tube_bounds(ts.Z_local.center, ts.Z_local.generators, setup.mpc)
     phi = min(max(spread_lo, spread_hi), 0.5 * np.pi)
     half_l, half_w = 0.5 * perception.ego_length, 0.5 * perception.ego_width
     lat = half_l * np.sin(phi) + half_w * (np.cos(phi) - 1.0)
@@ -241,7 +241,7 @@ def tube_corners(
     """
     cfg = setup.mpc
     Zc, Zg = ts.Z_local.center, ts.Z_local.generators
-    _, _, spread_lo, spread_hi = _tube_bounds(Zc, Zg, cfg)
+    _, _, spread_lo, spread_hi = tube_bounds(Zc, Zg, cfg)
     pe = np.asarray(cfg.perception_error, dtype=float)
     p = np.asarray(center, dtype=float)
     corners = rectangle_corners(
@@ -280,7 +280,7 @@ def footprint_points(
     """
     cfg = setup.mpc
     ts = start_tube(setup, mpc, x_ref, W)
-    _, _, spread_lo, spread_hi = _tube_bounds(ts.Z_local.center, ts.Z_local.generators, cfg)
+    _, _, spread_lo, spread_hi = tube_bounds(ts.Z_local.center, ts.Z_local.generators, cfg)
     pe = np.asarray(cfg.perception_error, dtype=float)
     x0 = np.asarray(perception.ego[:2], dtype=float)
     th0 = float(x_ref[0, 3])

@@ -1,6 +1,6 @@
 """highway-env lanes as the project's reference lines (straight and circular segments).
 
-:class:`~safe_tube_env.planning.reference_line.ReferenceLine` is a G1 chain of constant-curvature
+:class:`~safe_tube_env.road.reference_line.ReferenceLine` is a G1 chain of constant-curvature
 segments. highway-env's lane classes map onto it as follows (``tol`` is the largest distance of
 a point of highway-env's centre line, ``lane.position(s, 0)``, from the reference line, m):
 
@@ -52,7 +52,7 @@ from highway_env.road.lane import (
 )
 from numpy.typing import NDArray
 
-from safe_tube_env.planning.reference_line import ReferenceLine, Segment
+from safe_tube_env.road.reference_line import ReferenceLine, Segment
 
 FloatArray = NDArray[np.float64]
 

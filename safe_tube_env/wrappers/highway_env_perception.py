@@ -8,7 +8,7 @@ highway-env's state is exact (no sensor noise), so the perception is highway-env
   centre is within ``sensor_range`` of the ego's, with its state, its footprint and, for a
   vehicle on a lane, the centre line of the lane it follows (its ``target_lane_index`` when it
   has one, else its current lane) chained with the next lanes of its route, as a
-  :class:`~safe_tube_env.planning.reference_line.ReferenceLine`;
+  :class:`~safe_tube_env.road.reference_line.ReferenceLine`;
 * the road: the ego's route (its current lane and the lanes that follow it: the shortest path to
   the env's ``config["destination"]`` when the env has one, else highway-env's own
   ``RoadNetwork.next_lane`` choice), as the reference line, and the drivable band of the lanes of
@@ -48,7 +48,7 @@ from highway_env.road.lane import AbstractLane
 from numpy.typing import NDArray
 
 from safe_tube_env.perception import PerceivedObstacle, Perception
-from safe_tube_env.planning.reference_line import ReferenceLine, Road
+from safe_tube_env.road.reference_line import ReferenceLine, Road
 from safe_tube_env.wrappers.highway_env_lanes import route_to_reference_line
 
 FloatArray = NDArray[np.float64]

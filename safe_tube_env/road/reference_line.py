@@ -37,11 +37,11 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.dynamics import sinc
+from safe_tube_env.dynamics import sinc, sinc_scalar
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ReferenceLine", "Road", "Segment"]
+__all__ = ["ReferenceLine", "Road", "Segment", "evaluate_point", "project_point"]
 
 _EXTENSION = 2000.0  # m of straight tangent added before the start and after the end
 _F64: Any = np.float64  # 0-d results of evaluate() are numpy float64 scalars
@@ -89,15 +89,7 @@ def _arc_pose(
 
 
 @numba.njit(cache=True, nogil=True)
-def _sinc_scalar(phi: float) -> float:
-    """``sin(phi) / phi`` exactly as ``np.sinc(phi / pi)`` computes it (``1`` at ``0``)."""
-    x = phi / math.pi
-    y = math.pi * (x if x != 0.0 else 1.0e-20)
-    return math.sin(y) / y
-
-
-@numba.njit(cache=True, nogil=True)
-def _project_point(table: FloatArray, px: float, py: float) -> tuple[float, float]:
+def project_point(table: FloatArray, px: float, py: float) -> tuple[float, float]:
     """Frenet ``(s, d)`` (m) of the point ``(px, py)`` (m): the global closest point.
 
     ``table`` is :attr:`ReferenceLine._table`, shape (m, 9). Ties and NaNs resolve like
@@ -137,7 +129,7 @@ def _project_point(table: FloatArray, px: float, py: float) -> tuple[float, floa
         if sq > 1e9:
             sq = 1e9
         half = 0.5 * k * sq
-        r = sq * _sinc_scalar(half)
+        r = sq * sinc_scalar(half)
         qx = x0 + r * math.cos(th0 + half)
         qy = y0 + r * math.sin(th0 + half)
         dist2 = (px - qx) ** 2 + (py - qy) ** 2
@@ -152,12 +144,12 @@ def _project_point(table: FloatArray, px: float, py: float) -> tuple[float, floa
 def _project_points(
     table: FloatArray, px: FloatArray, py: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """:func:`_project_point` over flat arrays ``px, py``, shape (n,); returns ``s, d``, (n,)."""
+    """:func:`project_point` over flat arrays ``px, py``, shape (n,); returns ``s, d``, (n,)."""
     n = px.shape[0]
     s = np.empty(n)
     d = np.empty(n)
     for j in range(n):
-        s[j], d[j] = _project_point(table, px[j], py[j])
+        s[j], d[j] = project_point(table, px[j], py[j])
     return s, d
 
 
@@ -176,14 +168,14 @@ def _segment_index(table: FloatArray, s: float) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _evaluate_point(table: FloatArray, s: float) -> tuple[float, float, float, float]:
+def evaluate_point(table: FloatArray, s: float) -> tuple[float, float, float, float]:
     """Pose ``(x, y, theta)`` (m, m, rad) and curvature (1/m) at arc length ``s`` (m)."""
     i = _segment_index(table, s)
     k = table[i, 3]
     th0 = table[i, 2]
     sigma = s - table[i, 6]
     half = 0.5 * k * sigma
-    r = sigma * _sinc_scalar(half)
+    r = sigma * sinc_scalar(half)
     return (
         table[i, 0] + r * math.cos(th0 + half),
         table[i, 1] + r * math.sin(th0 + half),
@@ -196,14 +188,14 @@ def _evaluate_point(table: FloatArray, s: float) -> tuple[float, float, float, f
 def _evaluate_points(
     table: FloatArray, s: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`_evaluate_point` over a flat array ``s``, shape (n,); four arrays of shape (n,)."""
+    """:func:`evaluate_point` over a flat array ``s``, shape (n,); four arrays of shape (n,)."""
     n = s.shape[0]
     x = np.empty(n)
     y = np.empty(n)
     th = np.empty(n)
     k = np.empty(n)
     for j in range(n):
-        x[j], y[j], th[j], k[j] = _evaluate_point(table, s[j])
+        x[j], y[j], th[j], k[j] = evaluate_point(table, s[j])
     return x, y, th, k
 
 
@@ -292,11 +284,11 @@ class ReferenceLine:
             Position (m), heading (rad, continuous, not wrapped) and curvature (1/m).
         """
         if type(s) is float or type(s) is int or type(s) is np.float64:
-            x, y, th, k = _evaluate_point(self._table, float(s))
+            x, y, th, k = evaluate_point(self._table, float(s))
             return _F64(x), _F64(y), _F64(th), _F64(k)
         arr = np.asarray(s, dtype=float)
         if arr.ndim == 0:
-            x, y, th, k = _evaluate_point(self._table, float(arr))
+            x, y, th, k = evaluate_point(self._table, float(arr))
             return _F64(x), _F64(y), _F64(th), _F64(k)
         xs, ys, ths, ks = _evaluate_points(self._table, np.array(arr, dtype=np.float64).ravel())
         shape = arr.shape
@@ -338,7 +330,7 @@ class ReferenceLine:
         """
         pts = np.asarray(xy, dtype=float)
         if pts.ndim == 1:
-            s, d = _project_point(self._table, float(pts[0]), float(pts[1]))
+            s, d = project_point(self._table, float(pts[0]), float(pts[1]))
             return np.array(s), np.array(d)
         return self._project(pts[..., 0], pts[..., 1])
 
