@@ -67,6 +67,7 @@ RECORDED_DESIGN: dict[str, Any] = {
     "plan_consistency": False,
     "plan_tube_margins": False,
     "recursive_feasibility": False,
+    "checked_last_resort": False,
 }
 """The planner, backup and MPC design of the recording shields (before ``docs/maneuvers.md``
 and ``docs/tube_mpc.md``); each control adds the switches of its own fixes."""

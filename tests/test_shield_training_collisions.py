@@ -50,6 +50,7 @@ RECORDED_MANEUVERS: dict[str, Any] = {
     "plan_consistency": False,
     "plan_tube_margins": False,
     "recursive_feasibility": False,
+    "checked_last_resort": False,
 }
 """The planner, backup and MPC behaviour of the recording shield (before docs/maneuvers.md and
 docs/tube_mpc.md)."""

@@ -542,20 +542,85 @@ def shifted(setup: Setup, now: float, states: FloatArray) -> Trajectory:
     return Trajectory(now + setup.dt, dt_p, Trajectory(now, dt_p, states).sample(t))
 
 
+def last_resort_plan(
+    setup: Setup,
+    perception: Perception,
+    x: FloatArray,
+    occ: Occupancy,
+    margin: float,
+    lane_d: float | None,
+) -> Plan:
+    """The braking at the actuator limit that the last resort applies and commits.
+
+    Two lateral motions are planned from the perceived state ``x`` (4,) (Frenet, braking at
+    ``u_low[0]`` until the stop, :func:`~safe_tube_env.planning.frenet_planner.emergency_stop_plan`)
+    and checked against the occupancy ``occ`` with the backup check's footprint ``margin`` (m):
+    toward the lane ``lane_d`` (m) the last verified backup ended in, reached at the stop, and
+    toward the nearest lane. The first that is clear of ``occ`` and of the road's edges is
+    taken, in that order; when neither is, the nearest-lane one if it is the less bad
+    (:func:`less_bad`), else the first. The steering law (:func:`brake_in_lane_input` with the
+    plan) follows the chosen plan's offset, and the same plan is committed as the backup, so
+    the input applied and the backup re-verified next step are one motion (``docs/shield.md``).
+
+    Returns
+    -------
+    Plan
+        The braking plan (planner time grid); ``feasible`` is the outcome of the check.
+    """
+    frenet = frenet_state(perception, x)
+    v = max(float(x[2]), 0.0)
+    a_min = float(setup.u_low[0])
+    cfg_hard = braking_config(setup.config.planner, a_min)
+    length = perception.ego_length + 2.0 * margin + v * cfg_hard.dt
+    width = perception.ego_width + 2.0 * margin
+    plans: list[Plan] = []
+    if lane_d is not None and v >= 1.0:
+        plans.append(
+            emergency_stop_plan(
+                frenet,
+                perception.road,
+                cfg_hard,
+                occupancy=occ,
+                ego_length=length,
+                ego_width=width,
+                lateral_target=lane_d,
+                lateral_length=max(v * v / (2.0 * abs(a_min)), 1.0),
+            )
+        )
+    plans.append(
+        emergency_stop_plan(
+            frenet, perception.road, cfg_hard, occupancy=occ, ego_length=length, ego_width=width
+        )
+    )
+    for plan in plans:
+        if plan.feasible:
+            return plan
+    if len(plans) == 2 and less_bad(setup.config.planner, plans[1], plans[0], occ, length, width):
+        return plans[1]
+    return plans[0]
+
+
 def braking_backup(
-    setup: Setup, perception: Perception, x: FloatArray, lane_d: float | None
+    setup: Setup,
+    perception: Perception,
+    x: FloatArray,
+    lane_d: float | None,
+    plan: Plan | None = None,
 ) -> CommittedBackup:
     """Braking at the actuator limit from the perceived state ``x`` (4,), as the backup.
 
     The car brakes at the limit (the last resort); the same braking is kept as the backup that
     is re-verified next step (a gentler plan would run ahead of the car and leave a reference
-    the MPC cannot reach). ``lane_d`` (m) is the lane the braking holds.
+    the MPC cannot reach). ``lane_d`` (m) is the lane the braking holds; ``plan`` the braking
+    the last resort chose (:func:`last_resort_plan`), else braking toward the nearest lane.
     """
-    fresh = emergency_stop_plan(
-        frenet_state(perception, x),
-        perception.road,
-        braking_config(setup.config.planner, float(setup.u_low[0])),
-    )
+    fresh = plan
+    if fresh is None:
+        fresh = emergency_stop_plan(
+            frenet_state(perception, x),
+            perception.road,
+            braking_config(setup.config.planner, float(setup.u_low[0])),
+        )
     return CommittedBackup(
         trajectory=shifted(setup, perception.time, fresh.states()),
         brake_time=perception.time,
@@ -668,19 +733,23 @@ def lane_steer(
     x: FloatArray,
     heading_bias: float,
     d_target: float | None,
+    snap: bool = True,
 ) -> float:
     """The lane-holding steering law at state ``x`` (4,), rad (unclipped).
 
     ``atan(L kappa) - 0.8 (theta - bias - theta_road) - 0.05 (d - d_lane)``: the road's
     curvature, the heading error to the road (``heading_bias`` (rad) subtracted from the
     heading) and the offset to the lane nearest ``d_target`` (m; the car's own offset when
-    ``None``).
+    ``None``), or with ``snap=False`` to the offset ``d_target`` itself.
     """
     road = perception.road
     s, d = road.reference.to_frenet(x[:2])
     _, _, th_ref, kappa = road.reference.evaluate(s)
     offsets = np.asarray(road.lane_offsets)
-    d_lane = offsets[np.argmin(np.abs(offsets - (d if d_target is None else d_target)))]
+    if not snap and d_target is not None:
+        d_lane = float(d_target)
+    else:
+        d_lane = offsets[np.argmin(np.abs(offsets - (d if d_target is None else d_target)))]
     err = float(np.angle(np.exp(1j * (x[3] - heading_bias - th_ref))))
     return float(np.arctan(setup.model.wheelbase * kappa) - 0.8 * err - 0.05 * (d - d_lane))
 
@@ -692,6 +761,7 @@ def brake_in_lane_input(
     heading_bias: float,
     lane_d: float | None,
     accel: float | None = None,
+    plan: Plan | None = None,
 ) -> FloatArray:
     """Maximum braking with the lane-holding steering law (the last resort), physical (2,).
 
@@ -707,8 +777,15 @@ def brake_in_lane_input(
 
     The lane it holds is the one the last verified backup ended in (``lane_d``, m: the lane
     that was verified clear), else the nearest lane: a car more than half-way into the next
-    lane, mid-pass, is not steered into that lane.
+    lane, mid-pass, is not steered into that lane. With ``plan`` (the braking the last resort
+    chose, :func:`last_resort_plan`) it steers on that plan's offset half a second ahead
+    instead, so the car follows the lateral path that was checked.
     """
-    delta = lane_steer(setup, perception, x, heading_bias, lane_d)
+    if plan is not None:
+        s_now = float(perception.road.reference.to_frenet(x[:2])[0])
+        d_plan = float(np.interp(s_now + 0.5 * max(float(x[2]), 0.0), plan.s, plan.d))
+        delta = lane_steer(setup, perception, x, heading_bias, d_plan, snap=False)
+    else:
+        delta = lane_steer(setup, perception, x, heading_bias, lane_d)
     a = setup.u_low[0] if accel is None else accel
     return np.clip(np.array([a, delta]), setup.u_low, setup.u_high)

@@ -229,6 +229,13 @@ class ShieldConfig:
         When the committed backup still verifies but the MPC cannot track it, try the
         ``continue_maneuver`` rule before braking in lane, and drive a continuation the MPC
         cannot track with the maneuver's acceleration and the lane-holding steering (default on).
+    checked_last_resort : bool
+        The last resort (braking at the actuator limit when no backup can be tracked) plans its
+        braking toward the last verified backup's end lane (reached at the stop) and toward the
+        nearest lane, checks both against the occupancy, follows the first clear one (else the
+        less bad) with its steering law, and commits that plan as the backup
+        (:func:`~safe_tube_env.shield.backups.last_resort_plan`). Off, it steers toward the end
+        lane at once and commits braking toward the nearest lane. Default on.
     least_bad_continuation : bool
         When braking at the limit and continuing the committed maneuver both meet the predicted
         occupancy, continue if that is the less bad of the two
@@ -295,6 +302,7 @@ class ShieldConfig:
     accelerating_backups: str = "policy"
     untrackable_continuation: bool = True
     least_bad_continuation: bool = True
+    checked_last_resort: bool = True
     recursive_feasibility: bool = True
     plan_consistency: bool = True
     plan_keep_min: float = 2.0

@@ -45,6 +45,7 @@ from safe_tube_env.shield.backups import (
     brake_limits,
     braking_backup,
     continuation_plan,
+    last_resort_plan,
     margin,
     search_backup,
     shifted,
@@ -425,7 +426,12 @@ def continued_maneuver(
 
 
 def brake_in_lane(ctx: StepContext) -> Decision:
-    """Brake at the actuator limit, holding the lane of the last verified backup.
+    """Brake at the actuator limit along a checked braking plan (the last resort).
+
+    With ``checked_last_resort`` (default) the braking toward the last verified backup's end
+    lane or toward the nearest lane, whichever is clear of the occupancy
+    (:func:`~safe_tube_env.shield.backups.last_resort_plan`), is followed and committed; off,
+    the lane-holding law steers toward the end lane at once.
 
     The braking is committed as the backup: the car leaves the old backup (a pass, say), whose
     re-verification from its own states would no longer say anything about the car. The
@@ -433,7 +439,12 @@ def brake_in_lane(ctx: StepContext) -> Decision:
     """
     setup = ctx.setup
     rv = ctx.reverification
-    u = brake_in_lane_input(setup, ctx.perception, ctx.x, ctx.heading_bias, rv.lane_d)
+    stop = (
+        last_resort_plan(setup, ctx.perception, ctx.x, ctx.occ, ctx.margin, rv.lane_d)
+        if setup.config.checked_last_resort
+        else None
+    )
+    u = brake_in_lane_input(setup, ctx.perception, ctx.x, ctx.heading_bias, rv.lane_d, plan=stop)
     tracking = ctx.tracking
     if tracking is not None:
         base, x_ref = tracking
@@ -442,7 +453,7 @@ def brake_in_lane(ctx: StepContext) -> Decision:
         base, x_ref = ctx.candidate.solution, ctx.candidate.x_ref
         reason = "no verified backup: maximum braking in lane"
     sol = replace(base, u=u, status="infeasible")
-    backup = braking_backup(setup, ctx.perception, ctx.x, rv.lane_d)
+    backup = braking_backup(setup, ctx.perception, ctx.x, rv.lane_d, plan=stop)
     return ctx.decision("brake_in_lane", "infeasible", reason, sol, x_ref, backup)
 
 
