@@ -39,6 +39,7 @@ def _run(checked: bool) -> dict[str, Any]:
         for step in range(STEPS):
             action, _ = agent.predict(obs)
             assert np.all(np.isfinite(action))
+            assert agent.last_result is not None
             statuses.append(agent.last_result.status)
             obs, _, term, trunc, info = env.step(action)
             if info["collision"] or info["offroad"]:

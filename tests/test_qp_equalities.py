@@ -33,6 +33,7 @@ def test_daqp_equalities_match_clarabel(seed: int) -> None:
     ref = solve_qp(ws, "clarabel")
     assert ref.found, "the reference solver must solve the feasible QP"
     assert res.found, "DAQP reported a feasible QP with equality rows as not solved"
+    assert res.x is not None and ref.x is not None and ws.A is not None
     assert np.max(np.abs(ws.A @ res.x - ws.b)) <= 1e-9  # equalities held exactly
     assert np.allclose(res.x, ref.x, atol=1e-6)
 
@@ -69,5 +70,6 @@ def test_recorded_continuation_qp_with_terminal_equality() -> None:
     ref = solve_qp(ws, "clarabel")
     res = solve_qp(ws, "daqp")
     assert ref.found and res.found
+    assert res.x is not None and ref.x is not None and ws.A is not None
     assert np.max(np.abs(ws.A @ res.x - ws.b)) <= 1e-9
     assert np.allclose(res.x, ref.x, atol=1e-5)
