@@ -700,11 +700,17 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     records = [r for r in records if _key(r) in wanted]
     layers = layer_table(records)
     table = summarize(records) + "\n### What each layer buys (all scenarios)\n\n" + layers
+    length = (
+        f"up to {args.max_steps} steps (0.05 s) each"
+        if args.max_steps > 0
+        else "each for its scenario's own duration (steps of 0.05 s)"
+    )
     header = (
-        f"# Nominal vs tube MPC\n\n{len(records)} episodes, up to {args.max_steps} steps "
-        f"(0.05 s) each, seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
+        f"# Nominal vs tube MPC\n\n{len(records)} episodes, {length}, "
+        f"seeds {args.seed_offset}..{args.seed_offset + args.episodes - 1}, "
         f"{args.workers} workers ({backend.backend} backend), "
-        f"{time.perf_counter() - t0:.0f} s wall; {provenance()}.\n\n"
+        f"{time.perf_counter() - t0:.0f} s wall for the episodes run now (records already in "
+        f"the folder are kept); {provenance()}.\n\n"
     )
     (args.out / "results.md").write_text(header + table)
     print(header + table)
