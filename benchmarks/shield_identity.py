@@ -1,9 +1,13 @@
 """Identity check: do the shield's outputs stay the same, bit for bit, across a refactor?
 
 Twelve shielded episodes (three scenarios x two scripted and two random-action policies, paper
-noise, tube shield with the default :class:`~safe_tube_env.wrappers.ShieldConfig`) are run for
-up to ``--steps`` steps each. Every step's applied input ``u`` (physical, float64), status and
-reason, and the certificate's nominal plan ``xbar`` are kept. ``--record`` writes them to
+noise, tube shield with the default :class:`~safe_tube_env.wrappers.ShieldConfig`) and nine
+MPC-agent episodes (three scenarios x the full-stack tube and nominal MPC agents and the paper's
+pipeline with the tube MPC, :data:`~safe_tube_env.shield.PAPER_PIPELINE`; an agent gives no
+policy command, so these steps take the paths a policy's never does: the terminal set and the
+continuation of the last accepted solve) are run for up to ``--steps`` steps each. Every step's
+applied input ``u`` (physical, float64), status and reason, and the nominal plan ``xbar`` (the
+certificate's, or the agent's MPC solution's) are kept. ``--record`` writes them to
 ``benchmarks/data/shield_identity.npz``; the default compares a new run against that file and
 names the first step that differs (episode, step, field, both values). The exit code is 0 when
 every step is identical, 1 otherwise.
@@ -30,12 +34,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 import safe_tube_env  # noqa: F401  (registers the envs)
+from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
 from safe_tube_env.evaluation import code_fingerprint
+from safe_tube_env.shield import PAPER_PIPELINE
 from safe_tube_env.wrappers import TubeMPCShield
 
 DEFAULT_FILE = Path(__file__).parent / "data" / "shield_identity.npz"
 SCENARIOS = ("overtake", "intersection", "curve")
 POLICIES = ("cruise", "weave", "random", "random-held")
+AGENTS = ("tube", "nominal", "paper-tube")
 
 
 def policy_action(name: str, t: int, rng: np.random.Generator, held: NDArray[np.float64]) -> Any:
@@ -58,7 +65,7 @@ def policy_action(name: str, t: int, rng: np.random.Generator, held: NDArray[np.
 
 
 def run(steps: int) -> dict[str, NDArray[Any]]:
-    """Run the twelve episodes: arrays ``u``, ``xbar``, ``status``, ``reason``, ``episode``."""
+    """Run the 21 episodes: arrays ``u``, ``xbar``, ``status``, ``reason``, ``episode``."""
     us: list[NDArray[np.float64]] = []
     xbars: list[NDArray[np.float64]] = []
     statuses: list[str] = []
@@ -83,6 +90,29 @@ def run(steps: int) -> dict[str, NDArray[Any]]:
                     break
             env.close()
             print(f"episode {k:2d} {scenario:12s} {name:11s} {t + 1:4d} steps", flush=True)
+            k += 1
+    for scenario in SCENARIOS:
+        for name in AGENTS:
+            base = gym.make("SafeTube-v0", scenario=scenario, noise="paper")
+            obs, _ = base.reset(seed=7000 + k)
+            config = PAPER_PIPELINE if name == "paper-tube" else None
+            agent: Any = (NominalMPCAgent if name == "nominal" else TubeMPCAgent)(base, config)
+            n_run = 0
+            for _ in range(steps):
+                n_run += 1
+                action, _ = agent.predict(obs)
+                res = agent.last_result
+                us.append(np.asarray(res.u, dtype=np.float64))
+                xbar = np.zeros(0) if res.mpc is None else res.mpc.xbar
+                xbars.append(np.asarray(xbar, dtype=np.float64).ravel())
+                statuses.append(str(res.status))
+                reasons.append(str(res.reason))
+                episode.append(k)
+                obs, _, terminated, truncated, _ = base.step(action)
+                if terminated or truncated:
+                    break
+            base.close()
+            print(f"episode {k:2d} {scenario:12s} {name:11s} {n_run:4d} steps", flush=True)
             k += 1
     width = max(len(x) for x in xbars)
     xb = np.full((len(xbars), width), np.nan)

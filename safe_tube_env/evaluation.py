@@ -255,6 +255,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
     from safe_tube_env.control.mpc import error_in_tube
     from safe_tube_env.dynamics import KinematicBicycle
+    from safe_tube_env.shield import PAPER_PIPELINE
     from safe_tube_env.wrappers import ShieldConfig
 
     scenario, noise, controller, seed = (
@@ -274,15 +275,8 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     elif controller == "tube-oracle":
         agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
     elif controller in ("paper-nominal", "paper-tube"):
-        paper = ShieldConfig(
-            backup_check=False,
-            plan_rescue=False,
-            untrackable_continuation=False,
-            least_bad_continuation=False,
-            accelerating_backups="never",
-        )
         cls = TubeMPCAgent if controller == "paper-tube" else NominalMPCAgent
-        agent = cls(env, paper)
+        agent = cls(env, PAPER_PIPELINE)
     elif controller == "planner-oracle":
         agent = _PlannerOracle(env)
     else:
@@ -307,6 +301,8 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         k: [] for k in ("t", "perceived", "true", "target", "dist_true", "dist_perceived", "v")
     }
     traj["iris"] = []
+    for k in ("status", "reason", "d_true", "d_perceived", "w_covered", "nearest_car"):
+        traj[k] = []
     prev = None  # (result, perceived x, applied u)
     ref = info["perception"].road.reference
     max_steps = int(job.get("max_steps", DEFAULT_MAX_STEPS))
@@ -315,6 +311,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         n_budget = math.ceil(base.spec_scenario.max_time / base.dt - 1e-9)
     for _ in range(n_budget):
         x_now = np.asarray(info["perception"].ego, dtype=float)
+        step_covered: bool | None = None  # the last step's residual inside its W
         if prev is not None:
             res_p, x_p, u_p = prev
             sol = res_p.mpc
@@ -335,9 +332,9 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
                 c, s = np.cos(th), np.sin(th)
                 r_loc = np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1], r[2], r[3]])
                 cov_checked += 1
-                covered += bool(
-                    np.all((r_loc >= res_p.W.lo - 1e-12) & (r_loc <= res_p.W.hi + 1e-12))
-                )
+                inside = bool(np.all((r_loc >= res_p.W.lo - 1e-12) & (r_loc <= res_p.W.hi + 1e-12)))
+                covered += inside
+                step_covered = inside
         action, _ = agent.predict(obs)
         res = agent.last_result
         prev = (res, x_now, np.asarray(res.u, dtype=float).copy())
@@ -394,6 +391,18 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
                     traj["iris"].append(verts.tolist())
                 except ValueError:
                     pass
+            traj["status"].append(res.status)
+            traj["reason"].append(res.reason)
+            traj["d_true"].append(float(ref.to_frenet(np.asarray(xt[:2]))[1]))
+            traj["d_perceived"].append(float(ref.to_frenet(np.asarray(p.ego[:2]))[1]))
+            traj["w_covered"].append(step_covered)
+            others = traffic.states()
+            if len(others):
+                dist = np.hypot(others[:, 0] - xt[0], others[:, 1] - xt[1])
+                j = int(np.argmin(dist))
+                traj["nearest_car"].append([float(dist[j]), float(others[j, 2])])
+            else:
+                traj["nearest_car"].append(None)
         if term or trunc:
             break
     wall = time.perf_counter() - t0

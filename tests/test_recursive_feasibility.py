@@ -31,7 +31,8 @@ from safe_tube_env.agents import TubeMPCAgent
 from safe_tube_env.control.lqr import heading_frame
 from safe_tube_env.control.mpc import NominalMPC, TubeMPC, TubeSet
 from safe_tube_env.shield.candidate import StepSolver, continuation_reference
-from safe_tube_env.shield.region import continuation_region
+from safe_tube_env.shield import PAPER_PIPELINE
+from safe_tube_env.shield.region import continuation_region, tube_corners
 from safe_tube_env.shield.types import Continuation, FreeRegion
 from safe_tube_env.wrappers import ShieldConfig
 
@@ -146,3 +147,43 @@ def test_continuation_is_feasible_after_any_admissible_next_state(scenario: str,
     # the extended end is inside the region's margins on most steps (the assumption of the
     # argument; where it fails the filter falls back and reports it)
     assert admissible >= 0.9 * cases, f"end admissible in {admissible} of {cases} cases"
+
+
+def test_region_holds_the_continuations_end_pose() -> None:
+    """The step's IRIS region holds the tube corners of the continuation's new last pose.
+
+    They are required points of the region (``docs/tube_mpc.md``, step 3): the continuation's
+    terminal constraint puts its nominal there, so a region without them can make the
+    continuation infeasible. Checked on the paper's pipeline (tube MPC, no backup layer) on a
+    curve seed whose continuation steps start at step 100 (a refactor once took the corners at
+    the step's own reference instead, and the episode then went another way).
+    """
+    env = gym.make("SafeTube-v0", scenario="curve", noise="paper")
+    obs, info = env.reset(seed=883037)
+    agent = TubeMPCAgent(env, PAPER_PIPELINE)
+    filt = agent.filter
+    checked = 0
+    for _ in range(140):
+        cont = filt.state.continuation
+        plan = filt.state.plan
+        perception = info["perception"]
+        action, _ = agent.predict(obs)
+        res = agent.last_result
+        assert res is not None
+        # IRIS holds its required points unless it reports a conflict (a point in an
+        # obstacle); a continued step reports the continuation's region, not the step's
+        fresh = "iris: conflict" not in res.reason and "continuation" not in res.reason
+        if cont is not None and res.iris_A.size and fresh:
+            ref = continuation_reference(filt.setup, perception, cont, plan, perception.time)
+            assert ref is not None and cont.solution.tube is not None
+            end = ref[0][filt.setup.mpc.horizon]
+            corners = tube_corners(
+                filt.setup, perception, cont.solution.tube, end[:2], float(end[3])
+            ).reshape(-1, 2)
+            slack = corners @ res.iris_A.T - res.iris_b
+            assert np.all(slack <= 1e-6), f"corner outside the region by {slack.max():.3e} m"
+            checked += 1
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert checked >= 20, f"only {checked} steps with a continuation"

@@ -36,6 +36,7 @@ __all__ = [
     "LADDER",
     "LANE_HEADING_ERROR",
     "LANE_YAW_RATE",
+    "PAPER_PIPELINE",
     "RULE_NAMES",
     "SHIELD_GP",
     "W_FRAMES",
@@ -451,3 +452,15 @@ def replace_config(config: ShieldConfig, **changes: Any) -> ShieldConfig:
     if unknown:
         raise ValueError(f"unknown ShieldConfig fields {unknown}; the fields are {sorted(names)}")
     return replace(config, **changes)
+
+
+PAPER_PIPELINE = ShieldConfig(
+    backup_check=False,
+    plan_rescue=False,
+    untrackable_continuation=False,
+    least_bad_continuation=False,
+    accelerating_backups="never",
+)
+"""The paper's pipeline without the model-predictive backup layer: prediction, Frenet plan,
+IRIS, GP-learned ``W`` and the (tube) MPC, with no backup check and no continuation rules (the
+``paper-tube`` and ``paper-nominal`` rows of ``safe-tube bench nominal-vs-tube``)."""

@@ -228,7 +228,9 @@ class SafetyFilter:
 
         t0 = time.perf_counter()
         try:
-            required = self._required_points(perception, mpc, x_ref, W, cont_ref is not None)
+            required = self._required_points(
+                perception, mpc, x_ref, W, None if cont_ref is None else cont_ref[0]
+            )
             region, iris_status = iris_region(setup, perception, occ, required, self._offroad)
         except ValueError as err:  # seed in an obstacle: no certificate can be built
             timings["iris"] = time.perf_counter() - t0
@@ -335,24 +337,28 @@ class SafetyFilter:
         mpc: TubeMPC | NominalMPC,
         x_ref: FloatArray,
         W: DisturbanceBound,
-        continuing: bool,
+        cont_x_ref: FloatArray | None,
     ) -> FloatArray:
         """IRIS's required points, (k, 2), m: reference points, footprint corners, continuation.
 
-        The first ``n_required_points`` reference points, then the corners the MPC's first and
-        last footprint constraints need (:func:`~safe_tube_env.shield.region.footprint_points`),
-        then, with a continuation, the footprint corners of its new last pose with its tube.
+        The first ``n_required_points`` reference points of the step's reference ``x_ref``
+        (N + 1, 4), then the corners the MPC's first and last footprint constraints need
+        (:func:`~safe_tube_env.shield.region.footprint_points`), then, with a continuation
+        (its reference ``cont_x_ref``, (N + 1, 4)), the footprint corners of the
+        continuation's new last pose ``cont_x_ref[N]`` with its tube: the pose the
+        continuation's terminal constraint puts its nominal on, which this step's region must
+        hold for the continuation to stay feasible (``docs/tube_mpc.md``, step 3).
         """
         setup = self.setup
         k_req = min(self.config.n_required_points, setup.mpc.horizon)
         required = np.concatenate(
             (x_ref[1 : 1 + k_req, :2], footprint_points(setup, perception, mpc, x_ref, W))
         )
-        if not continuing:
+        if cont_x_ref is None:
             return required
         cont = self.state.continuation
         assert cont is not None and cont.solution.tube is not None
-        end = x_ref[setup.mpc.horizon]
+        end = cont_x_ref[setup.mpc.horizon]
         corners = tube_corners(setup, perception, cont.solution.tube, end[:2], float(end[3]))
         return np.concatenate((required, corners.reshape(-1, 2)))
 
