@@ -15,6 +15,8 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "INPUT_DIM",
+    "INPUT_NAMES",
     "STATE_DIM",
     "STATE_NAMES",
     "THETA_INDEX",
@@ -31,8 +33,13 @@ STATE_DIM = 4
 THETA_INDEX = 3
 """Index of the heading in the state."""
 STATE_NAMES = ("p_x", "p_y", "v", "theta")
+INPUT_DIM = 2
+"""Dimension of the ego input ``[a, delta]``."""
+INPUT_NAMES = ("a", "delta")
 # Default initial length scale per state component (m, m, m/s, rad or unit-circle units).
 _DEFAULT_LENGTH_SCALE = (20.0, 20.0, 5.0, 1.0)
+# Default initial length scale per input component (m/s², rad).
+_DEFAULT_INPUT_LENGTH_SCALE = (3.0, 0.2)
 
 
 def _as_float_tuple(name: str, value: object, length: int | None = None) -> tuple[float, ...]:
@@ -63,6 +70,14 @@ class GPConfig:
     feature_indices : tuple of int
         Indices into the state ``[p_x, p_y, v, theta]`` used as GP inputs, default ``(2, 3)``
         (``[v, theta]``, as in the paper).
+    input_features : tuple of int
+        Indices into the applied input ``[a, delta]`` appended to the GP inputs (default ``()``:
+        the GP sees the state only, as in the paper).  With ``(0, 1)`` the GP is conditioned on
+        the input as well: the actuator mismatch (a gain on the acceleration and the steering)
+        makes the residual's mean a function of the input, which a state-only GP averages over
+        and pays for with its width.  :meth:`DisturbanceGP.update` then needs the input applied
+        in the transition and :meth:`DisturbanceGP.bound` the inputs the step may apply (the box
+        is the hull over them).
     embed_angle : bool
         Feed ``theta`` (index 3) as ``(cos theta, sin theta)`` with one shared length scale
         (periodic kernel, see the module docstring).  Without it the raw angle in rad is used.
@@ -83,8 +98,11 @@ class GPConfig:
         Half-widths of the conservative prior box returned until ``min_points`` points were seen,
         in state units ``(m, m, m/s, rad)`` per step.
     length_scale_init : tuple of float or None
-        Initial length scale per feature (same order as ``feature_indices``, state units).
-        ``None`` uses 20 m for positions, 5 m/s for the speed and 1 for the heading.
+        Initial length scale per feature (``feature_indices`` then ``input_features``, state and
+        input units).  ``None`` uses 20 m for positions, 5 m/s for the speed, 1 for the heading,
+        3 m/s² for the acceleration and 0.2 rad for the steering.  With ``input_features``, a
+        tuple with the state features' entries only is completed with the inputs' defaults
+        (so that ``dataclasses.replace(config, input_features=(0, 1))`` works).
     signal_var_init, noise_var_init : tuple of 4 float or None
         Initial signal and noise variances per output.  ``None`` splits the prior box's
         variance ``(prior_halfwidth / c)^2`` equally between signal and noise.
@@ -139,9 +157,24 @@ class GPConfig:
         union bound). One output's outliers then widen only that output: e.g. the heading
         residuals of a few hard-steering steps (input-dependent actuator mismatch, which
         state inputs cannot explain) no longer multiply the speed and position widths too.
+    calibration_prior : tuple of 4 float or None
+        With ``calibration="conformal"``: the width in sigmas per output while the online
+        quantile is not yet defined (fewer stored scores than its rank ``ceil((m + 1) level)``
+        needs, e.g. ``m < 399`` at level 0.9975), ``max(c, prior_j)``; typically the conformal
+        quantile of closed-loop calibration scores (``benchmarks/w_calibration.py``).  ``None``
+        (default) keeps ``c`` until then.  It applies to an output once its hyperparameters
+        were first fitted (before, the initial ones give about the prior box at ``c``).
+    calibration_step : float or None
+        With ``calibration="conformal"``: the coverage-controlled width (online quantile
+        tracking, :func:`~safe_tube_env.learning.calibration.track_width`).  After each scored
+        residual the width becomes ``max(floor, w + step (miss - (1 - level)))``, ``w`` the
+        width that residual met and ``floor`` the conformal width above; a miss widens the box
+        at once by about ``step`` sigmas, and each covered step narrows it by
+        ``step (1 - level)`` back toward the floor.  ``None`` (default): off.
     """
 
     feature_indices: tuple[int, ...] = (2, 3)
+    input_features: tuple[int, ...] = ()
     embed_angle: bool = True
     n_max: int = 50
     min_points: int = 30
@@ -164,6 +197,8 @@ class GPConfig:
     calibration_level: float = 0.99
     calibration_window: int = 500
     calibration_scores: Literal["joint", "per_output"] = "joint"
+    calibration_prior: tuple[float, ...] | None = None
+    calibration_step: float | None = None
 
     def __post_init__(self) -> None:
         idx = tuple(self.feature_indices)
@@ -180,6 +215,30 @@ class GPConfig:
         if len(set(idx)) != len(idx):
             raise ValueError(f"GPConfig.feature_indices must be distinct, got {idx}")
         object.__setattr__(self, "feature_indices", tuple(int(i) for i in idx))
+        uidx = tuple(self.input_features)
+        for i in uidx:
+            if isinstance(i, bool) or not isinstance(i, int | np.integer):
+                raise TypeError(f"GPConfig.input_features must hold ints, got {uidx!r}")
+            if not 0 <= int(i) < INPUT_DIM:
+                raise ValueError(
+                    f"GPConfig.input_features must index the input [a, delta] (0..1), got {uidx}"
+                )
+        if len(set(uidx)) != len(uidx):
+            raise ValueError(f"GPConfig.input_features must be distinct, got {uidx}")
+        object.__setattr__(self, "input_features", tuple(int(i) for i in uidx))
+        if self.calibration_step is not None and not (
+            isinstance(self.calibration_step, int | float)
+            and not isinstance(self.calibration_step, bool)
+            and math.isfinite(self.calibration_step)
+            and self.calibration_step > 0.0
+        ):
+            raise ValueError(
+                f"GPConfig.calibration_step must be None or a finite float > 0, "
+                f"got {self.calibration_step!r}"
+            )
+        if self.calibration_prior is not None:
+            prior = _as_float_tuple("calibration_prior", self.calibration_prior, STATE_DIM)
+            object.__setattr__(self, "calibration_prior", prior)
         for name in (
             "n_max",
             "min_points",
@@ -232,11 +291,16 @@ class GPConfig:
         for name in ("length_scale_bounds", "signal_var_bounds", "noise_var_bounds"):
             ranges[name] = _check_range(name, getattr(self, name))
             object.__setattr__(self, name, ranges[name])
-        n_feat = len(idx)
+        n_feat = len(idx) + len(uidx)
         if self.length_scale_init is None:
-            ls = tuple(_DEFAULT_LENGTH_SCALE[i] for i in self.feature_indices)
+            ls = tuple(_DEFAULT_LENGTH_SCALE[i] for i in self.feature_indices) + tuple(
+                _DEFAULT_INPUT_LENGTH_SCALE[i] for i in self.input_features
+            )
         else:
-            ls = _as_float_tuple("length_scale_init", self.length_scale_init, n_feat)
+            ls = _as_float_tuple("length_scale_init", self.length_scale_init)
+            if uidx and len(ls) == len(idx):  # state entries only: the inputs' defaults added
+                ls = ls + tuple(_DEFAULT_INPUT_LENGTH_SCALE[i] for i in uidx)
+            ls = _as_float_tuple("length_scale_init", ls, n_feat)
         var0 = tuple(0.5 * (h / float(self.c)) ** 2 for h in hw)
         sv = var0 if self.signal_var_init is None else self.signal_var_init
         nv = var0 if self.noise_var_init is None else self.noise_var_init
@@ -256,14 +320,19 @@ class GPConfig:
 
     @property
     def n_features(self) -> int:
-        """Number of raw features (= number of length scales per output)."""
-        return len(self.feature_indices)
+        """Number of raw features, state and input (= number of length scales per output)."""
+        return len(self.feature_indices) + len(self.input_features)
 
     @property
     def input_dim(self) -> int:
         """Number of GP input columns after the optional (cos, sin) embedding."""
         embedded = self.embed_angle and THETA_INDEX in self.feature_indices
         return self.n_features + (1 if embedded else 0)
+
+    @property
+    def conditions_on_input(self) -> bool:
+        """Whether the GP inputs include components of the applied input."""
+        return bool(self.input_features)
 
 
 def _readonly(a: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:

@@ -45,7 +45,17 @@ online split-conformal quantile of the joint normalized score
 ``calibration_level``; with ``GPConfig.calibration_scores == "per_output"`` each output ``j`` has
 its own score ``|r_j - mu_j| / sigma_j`` and width ``c_eff,j`` (per-output coverage at the level,
 joint coverage at least ``1 - 4 (1 - level)``).  The calibrated bound is therefore never narrower
-than the ``c``-sigma box.
+than the ``c``-sigma box.  Until that quantile is defined (fewer scores than its rank needs),
+``GPConfig.calibration_prior`` can set the width per output (a closed-loop calibration
+quantile; applied once the output's first fit has landed), and ``GPConfig.calibration_step``
+adds the coverage-controlled width of online quantile tracking on top: after each scored
+residual ``w <- max(floor, w + step (miss - (1 - level)))``, so a miss widens the next boxes at
+once (the residuals are time-correlated, so misses come in runs).
+
+With ``GPConfig.input_features`` the GP inputs also hold components of the applied input
+``[a, delta]``: the actuator mismatch makes the residual's mean a function of the input.
+``update(x, r, u)`` then takes the applied input and ``bound(x, u)`` the inputs the step may
+apply, ``(k, 2)``, and returns the hull of their boxes (one box for the tube's horizon).
 Until the window holds ``min_points`` points the conservative prior box
 ``[-prior_halfwidth, prior_halfwidth]`` is returned.
 
@@ -86,9 +96,10 @@ import scipy.linalg.lapack
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
-from safe_tube_env.learning.calibration import conformal_width, store_score
+from safe_tube_env.learning.calibration import conformal_width, store_score, track_width
 from safe_tube_env.learning.cholesky import append_point, predict_points, remove_first, solve_points
 from safe_tube_env.learning.config import (
+    INPUT_DIM,
     STATE_DIM,
     STATE_NAMES,
     THETA_INDEX,
@@ -161,6 +172,9 @@ class DisturbanceGP:
             else:
                 cols.append((col,))
                 col += 1
+        for _ in cfg.input_features:
+            cols.append((col,))
+            col += 1
         self._groups: tuple[tuple[int, ...], ...] = tuple(cols)
         self._col_group = np.array([f for f, g in enumerate(cols) for _ in g], dtype=np.intp)
         cap = cfg.n_max + 1  # append first, then drop the oldest
@@ -178,6 +192,9 @@ class DisturbanceGP:
         self._cache_key: bytes | None = None
         self._prior = DisturbanceBound(
             -np.asarray(cfg.prior_halfwidth), np.asarray(cfg.prior_halfwidth)
+        )
+        self._calib_prior = (
+            None if cfg.calibration_prior is None else np.asarray(cfg.calibration_prior)
         )
         self.reset()
 
@@ -198,7 +215,9 @@ class DisturbanceGP:
         )
         self._scores = np.zeros((cfg.calibration_window, STATE_DIM))
         self._n_scores = 0
-        self._c_eff = np.full(STATE_DIM, float(cfg.c))
+        self._fitted = np.zeros(STATE_DIM, dtype=bool)
+        self._track = np.zeros(STATE_DIM)
+        self._c_eff = self._conformal_c()
         self._cov_steps = 0
         self._cov_prior = 0
         self._cov_inside = np.zeros(STATE_DIM, dtype=np.int64)
@@ -232,6 +251,12 @@ class DisturbanceGP:
     def n_fits(self) -> int:
         """Number of hyperparameter fits completed (an amortized fit counts when it finishes)."""
         return self._n_fits
+
+    @property
+    def outputs_fitted(self) -> FloatArray:
+        """Per output, whether its hyperparameters were fitted (or set) since the last reset,
+        shape (4,), bool (a copy). ``GPConfig.calibration_prior`` applies to those only."""
+        return self._fitted.copy()
 
     @property
     def fit_in_progress(self) -> bool:
@@ -276,6 +301,8 @@ class DisturbanceGP:
         self._fit_requested = False
         self._set_hyper_arrays(hyper.length_scales, hyper.signal_var, hyper.noise_var)
         self._refactor()
+        self._fitted[:] = True
+        self._c_eff = self._conformal_c()
 
     @property
     def window_inputs(self) -> FloatArray:
@@ -302,13 +329,15 @@ class DisturbanceGP:
 
     # -------------------------------------------------------------------------- features ----
 
-    def features(self, x: ArrayLike) -> FloatArray:
+    def features(self, x: ArrayLike, u: ArrayLike | None = None) -> FloatArray:
         """GP inputs of one state or a batch.
 
         Parameters
         ----------
         x : array_like, shape (4,) or (k, 4)
             States ``[p_x, p_y, v, theta]`` (m, m, m/s, rad).
+        u : array_like, shape (2,) or (k, 2), optional
+            Inputs ``[a, delta]`` (m/s², rad), required when ``config.input_features`` is set.
 
         Returns
         -------
@@ -324,9 +353,14 @@ class DisturbanceGP:
                 parts.append(np.sin(xa[..., i]))
             else:
                 parts.append(xa[..., i])
+        if self._config.input_features:
+            if u is None:
+                raise ValueError("GPConfig.input_features is set: the input u is required")
+            ua = np.broadcast_to(np.asarray(u, dtype=np.float64), (*xa.shape[:-1], INPUT_DIM))
+            parts.extend(ua[..., i] for i in self._config.input_features)
         return np.stack(parts, axis=-1)
 
-    def _features1(self, x: FloatArray) -> FloatArray:
+    def _features1(self, x: FloatArray, u: FloatArray | None = None) -> FloatArray:
         out = np.empty(self._config.input_dim)
         c = 0
         for i in self._config.feature_indices:
@@ -337,7 +371,28 @@ class DisturbanceGP:
             else:
                 out[c] = x[i]
                 c += 1
+        if self._config.input_features:
+            if u is None:
+                raise ValueError("GPConfig.input_features is set: the input u is required")
+            for i in self._config.input_features:
+                out[c] = u[i]
+                c += 1
         return out
+
+    def _check_input(self, u: ArrayLike | None, batch: bool = False) -> FloatArray | None:
+        """The input(s) ``[a, delta]`` when the GP is conditioned on them (else ``None``)."""
+        if not self._config.input_features:
+            return None
+        if u is None:
+            raise ValueError("GPConfig.input_features is set: the input u is required")
+        ua = np.asarray(u, dtype=np.float64)
+        ok = ua.shape == (INPUT_DIM,) or (batch and ua.ndim == 2 and ua.shape[1] == INPUT_DIM)
+        if not ok or ua.size == 0:
+            want = "(2,) or (k, 2)" if batch else "(2,)"
+            raise ValueError(f"u must have shape {want}, got {ua.shape}")
+        if not np.all(np.isfinite(ua)):
+            raise ValueError(f"u has non-finite values: {ua}")
+        return ua
 
     @staticmethod
     def _check_vector(name: str, value: ArrayLike) -> FloatArray:
@@ -353,7 +408,7 @@ class DisturbanceGP:
 
     # ---------------------------------------------------------------------------- update ----
 
-    def update(self, x: ArrayLike, residual: ArrayLike) -> None:
+    def update(self, x: ArrayLike, residual: ArrayLike, u: ArrayLike | None = None) -> None:
         """Add one observed transition residual; ``O(4 n^2)`` plus a bounded share of a fit.
 
         A hyperparameter fit is triggered when the window first holds ``min_points`` points
@@ -368,6 +423,9 @@ class DisturbanceGP:
             Perceived state ``[p_x, p_y, v, theta]`` at which the transition started.
         residual : array_like, shape (4,)
             ``x_perceived[k+1] - f_nominal(x_perceived[k], u_applied[k])`` (m, m, m/s, rad).
+        u : array_like, shape (2,), optional
+            The input ``u_applied[k]`` ``[a, delta]``; required (and only used) when
+            ``config.input_features`` is set.
 
         Raises
         ------
@@ -376,8 +434,9 @@ class DisturbanceGP:
         """
         xa = self._check_vector("x", x)
         ra = self._check_vector("residual", residual)
+        ua = self._check_input(u)
         cfg = self._config
-        xf = self._features1(xa)
+        xf = self._features1(xa, ua)
         n = self._n
         if self._cache_key != xf.tobytes():
             self._solve_at(xf)
@@ -451,24 +510,38 @@ class DisturbanceGP:
             if cfg.calibration == "conformal":
                 per_output = cfg.calibration_scores == "per_output"
                 self._n_scores = store_score(self._scores, self._n_scores, err / sigma, per_output)
+                if cfg.calibration_step is not None:
+                    miss = ~inside if per_output else np.full(STATE_DIM, not np.all(inside))
+                    self._track = track_width(
+                        self._c_eff, miss, cfg.calibration_step, cfg.calibration_level
+                    )
                 self._c_eff = self._conformal_c()
         self._cov_inside += inside
         self._cov_joint += bool(np.all(inside))
 
     def _conformal_c(self) -> FloatArray:
-        """``max(c, q)`` per output, ``q`` the conformal quantile of the stored scores, (4,)."""
+        """``max(c, q)`` per output, ``q`` the conformal quantile of the stored scores, (4,);
+        with ``calibration_step``, at least the tracked width."""
         cfg = self._config
-        return conformal_width(self._scores, self._n_scores, cfg.calibration_level, cfg.c)
+        prior = None
+        if cfg.calibration == "conformal" and self._calib_prior is not None:
+            # The prior width calibrates a fitted GP; the initial hyperparameters' box (about
+            # the prior box at c sigmas) is kept until an output's first fit lands.
+            prior = np.where(self._fitted, self._calib_prior, float(cfg.c))
+        floor = conformal_width(self._scores, self._n_scores, cfg.calibration_level, cfg.c, prior)
+        return np.maximum(floor, self._track)
 
     # ---------------------------------------------------------------------------- predict ----
 
-    def predict(self, x: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def predict(self, x: ArrayLike, u: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
         """Predictive mean and standard deviation of the observed residual.
 
         Parameters
         ----------
         x : array_like, shape (4,) or (k, 4)
             States ``[p_x, p_y, v, theta]``.
+        u : array_like, shape (2,) or (k, 2), optional
+            Inputs ``[a, delta]``; required when ``config.input_features`` is set.
 
         Returns
         -------
@@ -480,7 +553,7 @@ class DisturbanceGP:
         """
         xa = np.asarray(x, dtype=np.float64)
         single = xa.ndim == 1
-        Xq = np.ascontiguousarray(self.features(xa).reshape(-1, self._config.input_dim))
+        Xq = np.ascontiguousarray(self.features(xa, u).reshape(-1, self._config.input_dim))
         if not np.all(np.isfinite(Xq)):
             raise ValueError(f"x has non-finite values: {xa}")
         k = Xq.shape[0]
@@ -494,13 +567,17 @@ class DisturbanceGP:
             return mu[0], sigma[0]
         return mu, sigma
 
-    def bound(self, x: ArrayLike) -> DisturbanceBound:
+    def bound(self, x: ArrayLike, u: ArrayLike | None = None) -> DisturbanceBound:
         """Disturbance box ``W(x) = mu(x) ± c_eff sigma(x)``.
 
         Parameters
         ----------
         x : array_like, shape (4,)
             Perceived state ``[p_x, p_y, v, theta]``.
+        u : array_like, shape (2,) or (k, 2), optional
+            With ``config.input_features``: the input, or the inputs, that the step may apply
+            (required).  The box is then the hull of ``W(x, u_i)`` over them, so it contains the
+            box of each.
 
         Returns
         -------
@@ -508,12 +585,17 @@ class DisturbanceGP:
             The GP box, or the prior box while the window holds fewer than ``min_points``.
         """
         xa = self._check_vector("x", x)
+        ua = self._check_input(u, batch=True)
         if self._n < self._config.min_points:
             return self._prior
-        self._solve_at(self._features1(xa))
-        mu = self._mu1
-        half = self._c_eff * np.sqrt(self._var1)
-        return DisturbanceBound(mu - half, mu + half)
+        if ua is None or ua.ndim == 1:
+            self._solve_at(self._features1(xa, ua))
+            mu = self._mu1
+            half = self._c_eff * np.sqrt(self._var1)
+            return DisturbanceBound(mu - half, mu + half)
+        mu_k, sigma_k = self.predict(np.broadcast_to(xa, (ua.shape[0], STATE_DIM)), ua)
+        half_k = self._c_eff * sigma_k
+        return DisturbanceBound(np.min(mu_k - half_k, axis=0), np.max(mu_k + half_k, axis=0))
 
     # -------------------------------------------------------------------- hyperparameters ----
 
@@ -601,6 +683,8 @@ class DisturbanceGP:
         self._set_hyper_arrays(ls, sf2, sn2)
         self._refactor()
         self._n_fits += 1
+        self._fitted[:] = True
+        self._c_eff = self._conformal_c()
         return self.hyperparameters
 
     # ----------------------------------------------------------------------- fit helpers ----
@@ -712,6 +796,8 @@ class DisturbanceGP:
             ls[j], sf2[j], sn2[j] = p[:-2], p[-2], p[-1]
             self._set_hyper_arrays(ls, sf2, sn2)
             self._refactor((j,))
+        self._fitted[j] = True
+        self._c_eff = self._conformal_c()
         job.output += 1
         job.run = None
         if job.output == STATE_DIM:
