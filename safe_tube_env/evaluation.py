@@ -248,7 +248,13 @@ class _PlannerOracle:
 
 
 def run_episode(job: dict[str, Any]) -> dict[str, Any]:
-    """Run one episode and return its record (JSON-serializable)."""
+    """Run one episode and return its record (JSON-serializable).
+
+    ``job`` holds ``scenario``, ``noise``, ``controller`` and ``seed``, optionally ``max_steps``,
+    ``trajectory`` and ``gp``: a :class:`~safe_tube_env.learning.GPConfig` for the shield's
+    disturbance GP of the ``tube`` and ``paper-tube`` controllers (default: ``ShieldConfig``'s);
+    the record then carries ``gp``, the fields that differ from the default's.
+    """
     import gymnasium as gym
 
     import safe_tube_env  # noqa: F401  (registers the envs)
@@ -267,10 +273,14 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
     base: Any = env.unwrapped
     obs, info = env.reset(seed=seed)
+    gp_cfg = job.get("gp")
+    gp_kw: dict[str, Any] = {} if gp_cfg is None else {"gp": gp_cfg}
+    if gp_cfg is not None and controller not in ("tube", "paper-tube"):
+        raise ValueError(f"job['gp'] is for the tube and paper-tube controllers, not {controller}")
     if controller == "nominal":
         agent: Any = NominalMPCAgent(env)
     elif controller == "tube":
-        agent = TubeMPCAgent(env)
+        agent = TubeMPCAgent(env, ShieldConfig(**gp_kw))
     elif controller == "tube-oracle":
         agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
     elif controller in ("paper-nominal", "paper-tube"):
@@ -280,6 +290,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
             untrackable_continuation=False,
             least_bad_continuation=False,
             accelerating_backups="never",
+            **gp_kw,
         )
         cls = TubeMPCAgent if controller == "paper-tube" else NominalMPCAgent
         agent = cls(env, paper)
@@ -430,9 +441,25 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         "wall_s": wall,
         "code": code_fingerprint(),
     }
+    if gp_cfg is not None:
+        rec["gp"] = _gp_changes(gp_cfg)
     if record_traj:
         rec["trajectory"] = traj
     return rec
+
+
+def _gp_changes(gp: Any) -> dict[str, Any]:
+    """The fields of a GPConfig that differ from the shield's default, JSON-serializable."""
+    import dataclasses
+
+    from safe_tube_env.shield.config import SHIELD_GP
+
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(gp):
+        val = getattr(gp, f.name)
+        if val != getattr(SHIELD_GP, f.name):
+            out[f.name] = list(val) if isinstance(val, tuple) else val
+    return out
 
 
 # ----------------------------------------------------------------------------- running

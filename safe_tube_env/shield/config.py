@@ -278,6 +278,12 @@ class ShieldConfig:
         How long an obstacle that drops out of the perception, or whose perceived state is not
         finite, is replaced by its last good perception with its reachable set grown over the
         gap, s (default 1.0); 0 forgets it at once.
+    w_input_memory : int
+        With an input-conditioned GP (``gp.input_features``): the W of a step is the hull of
+        the GP's box over the inputs the step may apply, the last solve's nominal inputs shifted
+        by one step and the inputs applied over the last ``w_input_memory`` steps (default 5,
+        0.25 s; at least 1). A longer memory covers a switch back to a recent mode (braking
+        after accelerating) at the price of a wider W after every change of input.
     """
 
     robust: bool = True
@@ -313,6 +319,7 @@ class ShieldConfig:
     nonnegative_speed: bool = True
     ladder: tuple[str, ...] = LADDER
     fault_hold: float = 1.0
+    w_input_memory: int = 5
 
     def __post_init__(self) -> None:
         acc = np.asarray(self.sensor_accuracy, dtype=float)
@@ -380,6 +387,12 @@ class ShieldConfig:
                 f"got {self.ladder!r}"
             )
         object.__setattr__(self, "ladder", ladder)
+        if (
+            isinstance(self.w_input_memory, bool)
+            or not isinstance(self.w_input_memory, int | np.integer)
+            or self.w_input_memory < 1
+        ):
+            raise ValueError(f"w_input_memory must be an int >= 1, got {self.w_input_memory!r}")
         if not np.isfinite(self.fault_hold) or self.fault_hold < 0:
             raise ValueError(f"fault_hold must be a finite time >= 0 s, got {self.fault_hold!r}")
 

@@ -309,7 +309,7 @@ class SafetyFilter:
         if st.prev_x is not None and st.prev_u is not None and self.config.oracle_W is None:
             pred = self.model.step(st.prev_x, st.prev_u, self.dt)
             if pred[2] > 0.0 and st.prev_x[2] >= 0.5:
-                gp.update(st.prev_x, self._to_w_frame(state_residual(x, pred)))
+                gp.update(st.prev_x, self._to_w_frame(state_residual(x, pred)), st.prev_u)
         if self.config.oracle_W is not None:
             h = np.asarray(self.config.oracle_W, dtype=float)
             if h.ndim == 2:
@@ -320,7 +320,25 @@ class SafetyFilter:
                 meet[-1] |= v - 1.0 > v_hi[-1]
                 h = h[meet, 1:].max(axis=0)
             return DisturbanceBound(-h, h)
+        if gp.config.conditions_on_input:
+            return gp.bound(x, self._anticipated_inputs())
         return gp.bound(x)
+
+    def _anticipated_inputs(self) -> FloatArray:
+        """The inputs this step may apply, (k, 2): the inputs applied over the last
+        ``w_input_memory`` steps and the last solve's nominal inputs shifted by one step (its
+        plan for this step and the rest of its horizon); zero before the first step. An
+        input-conditioned GP issues W as the hull over them, so that the one box serves the
+        whole horizon of the tube."""
+        st = self.state
+        rows = [np.asarray(u, dtype=float) for u in st.recent_u]
+        if st.prev_ubar is not None and len(st.prev_ubar) > 1:
+            rows.extend(np.asarray(st.prev_ubar[1:], dtype=float))
+        if not rows:
+            return np.zeros((1, 2))
+        u = np.vstack(rows)
+        u = np.clip(u[np.all(np.isfinite(u), axis=1)], self.u_low, self.u_high)
+        return u if len(u) else np.zeros((1, 2))
 
     def _to_w_frame(self, r: FloatArray) -> FloatArray:
         """A residual (4,) in the MPC's W frame (the heading frame of the last reference)."""
@@ -444,6 +462,11 @@ class SafetyFilter:
         finite = bool(np.all(np.isfinite(x)))
         st.prev_x = x if finite and decision.rule != "ego_fault" else None
         st.prev_u = decision.u
+        memory = self.config.w_input_memory
+        kept = st.recent_u[max(0, len(st.recent_u) - memory + 1) :]
+        st.recent_u = (*kept, np.asarray(decision.u, dtype=float).copy())
+        sol = decision.solution
+        st.prev_ubar = None if sol is None else np.asarray(sol.ubar, dtype=float).copy()
         st.ego = x if finite else st.ego
         st.step += 1
         st.backup = decision.backup

@@ -80,6 +80,12 @@ class ShieldState:
     ----------
     prev_x, prev_u : ndarray, shape (4,) and (2,), or None
         The (perceived, clamped) state of the last step and the input applied there.
+    prev_ubar : ndarray, shape (N, 2), or None
+        Nominal inputs of the solve applied at the last step (``None``: no solve); an
+        input-conditioned GP (``GPConfig.input_features``) issues the next ``W`` over the
+        recent applied inputs and these inputs shifted by one step.
+    recent_u : tuple of ndarray, shape (2,)
+        The inputs applied over the last ``ShieldConfig.w_input_memory`` steps, oldest first.
     prev_theta_ref : float
         Start heading of the last step's reference, rad (the frame of the GP's residual).
     plan : Plan or None
@@ -107,6 +113,8 @@ class ShieldState:
     a_pass: float
     prev_x: FloatArray | None = None
     prev_u: FloatArray | None = None
+    prev_ubar: FloatArray | None = None
+    recent_u: tuple[FloatArray, ...] = ()
     prev_theta_ref: float = 0.0
     plan: Plan | None = None
     plan_time: float = -np.inf
