@@ -30,8 +30,8 @@ import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import TubeMPCAgent
 from safe_tube_env.control.lqr import heading_frame
 from safe_tube_env.control.mpc import NominalMPC, TubeMPC, TubeSet
-from safe_tube_env.shield.candidate import StepSolver, continuation_reference
 from safe_tube_env.shield import PAPER_PIPELINE
+from safe_tube_env.shield.candidate import StepSolver, continuation_reference
 from safe_tube_env.shield.region import continuation_region, tube_corners
 from safe_tube_env.shield.types import Continuation, FreeRegion
 from safe_tube_env.wrappers import ShieldConfig
