@@ -265,6 +265,12 @@ class ShieldConfig:
         heading when it moves at 2 m/s or more; a fresh plan starts at zero acceleration
         (default on). Off, every plan starts from the perceived state at the road's heading and
         the commanded acceleration.
+    fresh_start_on_road : bool
+        A fresh plan (the car left the previous one) starts with the car driving along the road
+        at its offset, at zero lateral acceleration relative to the road (default on,
+        :func:`~safe_tube_env.shield.plan.fresh_start`). Off, the car is taken to drive straight:
+        in a bend the plan then starts with a lateral acceleration ``-v^2 kappa`` toward the
+        outside (the behaviour of 0.1.0).
     lane_change_backups : bool
         Also try the backups that brake along the current plan's lane change, toward its target
         offset, for a candidate that tracks the plan (default on). Off, every backup brakes
@@ -309,6 +315,7 @@ class ShieldConfig:
     plan_tube_margins: bool = True
     hold_beside_in_lane: bool = True
     plan_continuity: bool = True
+    fresh_start_on_road: bool = True
     lane_change_backups: bool = True
     nonnegative_speed: bool = True
     ladder: tuple[str, ...] = LADDER

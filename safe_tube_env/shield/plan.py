@@ -20,7 +20,7 @@ from safe_tube_env.control.mpc import NominalMPC, TubeMPC
 from safe_tube_env.learning import DisturbanceBound
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan
-from safe_tube_env.planning.frenet import frenet_to_cartesian
+from safe_tube_env.planning.frenet import FrenetState, cartesian_to_frenet, frenet_to_cartesian
 from safe_tube_env.planning.frenet_planner import first_conflict_steps
 from safe_tube_env.planning.replan import replan_start
 from safe_tube_env.prediction import Occupancy, beside_in_other_lane, hold_in_lane
@@ -31,7 +31,7 @@ from safe_tube_env.shield.types import Setup
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PlanStep", "plan_step", "previous_plan_clear"]
+__all__ = ["PlanStep", "fresh_start", "plan_step", "previous_plan_clear"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +103,30 @@ def previous_plan_clear(
     return bool(np.all(first >= rest.t.shape[0]))
 
 
+def fresh_start(
+    perception: Perception, x: FloatArray, a: float, on_road: bool = True
+) -> FrenetState:
+    """The Frenet state a fresh plan starts from: ``x`` at tangential acceleration ``a``.
+
+    The car is taken to drive along the road at its offset (path curvature
+    ``kappa_r / (1 - kappa_r d)``, that of the offset line through it), so that a car with no
+    lateral motion relative to the road starts with ``d_ddot = 0``. With ``on_road`` off it is
+    taken to drive straight (curvature 0), as in 0.1.0: in a bend of curvature
+    ``kappa_r`` that is a lateral acceleration ``d_ddot = -v^2 kappa_r`` (-4.4 m/s² at 20 m/s on
+    the curve's 90 m radius) toward the outside, which the new plan starts with; its lateral
+    quintic then dips about 1 m toward the outer edge before it returns to the lane
+    (``docs/tube_mpc.md``, *Traced: the tube MPC leaving the curve*).
+    """
+    if not on_road:
+        out: FrenetState = frenet_state(perception, x, a)
+        return out
+    ref = perception.road.reference
+    s, d = ref.to_frenet(np.asarray(x[:2], dtype=float))
+    k_r = float(ref.evaluate(float(s))[3])
+    kappa = k_r / max(1.0 - k_r * float(d), 1e-6)
+    return cartesian_to_frenet(ref, x[0], x[1], x[3], max(float(x[2]), 0.0), a, kappa)
+
+
 def plan_step(
     setup: Setup,
     planner: FrenetPlanner,
@@ -163,12 +187,12 @@ def plan_step(
         if not follows and cfg.plan_continuity:
             # afresh, at zero acceleration: the last command of a car that left its plan (the
             # braking of a refused step, say) is not a state the new plan continues
-            start = frenet_state(perception, x_nom, 0.0)
+            start = fresh_start(perception, x_nom, 0.0, cfg.fresh_start_on_road)
         elif not follows:  # without continuity: from the commanded acceleration
             a_now = 0.0 if state.prev_u is None else float(state.prev_u[0])
             if x[2] < 1.0:  # a standing car pressing the brake does not decelerate
                 a_now = max(a_now, 0.0)
-            start = frenet_state(perception, x_nom, a_now)
+            start = fresh_start(perception, x_nom, a_now, cfg.fresh_start_on_road)
         # the planner holds cars beside the ego in their lanes; IRIS, the MPC and the backup
         # check keep their sound short-term sets
         occ_plan = occ
