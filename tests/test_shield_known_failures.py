@@ -61,6 +61,7 @@ RECORDED_DESIGN: dict[str, Any] = {
     # the recording shields' GP: conformal level 0.99 per output
     "gp": replace(SHIELD_GP, calibration_level=0.99),
     "plan_continuity": False,
+    "fresh_start_on_road": False,
     "lane_change_backups": False,
     "hold_beside_in_lane": False,
     "nonnegative_speed": False,
