@@ -166,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "| controller | cause | episodes |", "|---|---|---:|"]
     lines += [f"| {k[0]} | {k[1]} | {v} |" for k, v in sorted(summary.items())]
     text = "\n".join(lines) + "\n"
+    notes = args.folder / "traced_notes.md"
+    if notes.is_file():  # the causes traced by hand, kept beside the replayed features
+        text += "\n" + notes.read_text()
     (args.folder / "traced.md").write_text(text)
     print(text)
     return 0
