@@ -8,6 +8,7 @@ import subprocess
 import sys
 from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -148,3 +149,40 @@ def test_the_ladder_order_decides_and_only_the_winner_is_committed(
     else:  # the rescue's own backup, from its nominal next state
         assert res.mpc.xbar is not None
         np.testing.assert_allclose(backup.trajectory.states[0, :2], res.mpc.xbar[1, :2])
+
+
+def test_the_certificate_describes_the_applied_braking() -> None:
+    """On a last-resort step the certificate's plan is the applied input's motion.
+
+    Uniform random actions on the overtake make the shield brake at the limit now and then
+    (rule ``brake_in_lane``). Independent truth: the env's own bicycle model (its wheelbase and
+    step), rolled out from the certificate's first state under the applied input.
+    """
+    import gymnasium as gym
+
+    import safe_tube_env  # noqa: F401  (registers the envs)
+    from safe_tube_env.dynamics import KinematicBicycle
+    from safe_tube_env.wrappers import TubeMPCShield
+
+    env = TubeMPCShield(gym.make("SafeTube-v0", scenario="overtake", noise="paper"))
+    env.reset(seed=7002)
+    rng = np.random.default_rng(7102)
+    base: Any = env.unwrapped
+    model = KinematicBicycle(float(base.config.wheelbase))
+    checked = 0
+    for _ in range(200):
+        _, _, term, trunc, info = env.step(rng.uniform(-1.0, 1.0, size=2))
+        sh = info["shield"]
+        assert env.last_result is not None
+        if env.last_result.rule == "brake_in_lane":
+            cert = sh["certificate"]
+            assert cert.xbar is not None and cert.ubar is not None
+            np.testing.assert_array_equal(cert.ubar, np.tile(sh["u_applied"], (len(cert.ubar), 1)))
+            for k in range(len(cert.ubar)):
+                step = model.step(cert.xbar[k], sh["u_applied"], float(base.dt))
+                np.testing.assert_allclose(cert.xbar[k + 1], step, atol=1e-12)
+            checked += 1
+        if term or trunc:
+            break
+    env.close()
+    assert checked >= 3, f"only {checked} last-resort steps"

@@ -415,7 +415,7 @@ def continued_maneuver(
         # acceleration with the lane-holding steering, unverified
         a0 = backup.cruise_accel if cruise > 0.0 else a_brake
         u = brake_in_lane_input(setup, perception, x, heading_bias, lane_d, a0)
-        sol = replace(sol, u=u)
+        sol = applied_motion(setup, sol, x, u)
     committed = replace(
         backup,
         trajectory=shifted(setup, perception.time, states),
@@ -423,6 +423,23 @@ def continued_maneuver(
         lane_d=lane_d,
     )
     return replace(sol, status="infeasible"), x_ref, committed, why
+
+
+def applied_motion(setup: Setup, sol: MPCSolution, x: FloatArray, u: FloatArray) -> MPCSolution:
+    """``sol`` with the input ``u`` (2,) that a rule applies instead of the MPC's, and its motion.
+
+    The certificate describes the applied input (:meth:`FilterResult.certificate`): ``ubar``
+    becomes ``u`` held over the horizon, ``xbar`` (N + 1, 4) the nominal model's rollout of it
+    from the perceived state ``x`` (the car stops and does not reverse under braking,
+    :meth:`~safe_tube_env.dynamics.KinematicBicycle.step`). The tube ``Z`` and the constraints
+    are kept: they say what the refused solve could certify, not what this input does.
+    """
+    n = len(sol.ubar)
+    xbar = np.empty((n + 1, 4))
+    xbar[0] = x
+    for k in range(n):
+        xbar[k + 1] = setup.model.step(xbar[k], u, setup.dt)
+    return replace(sol, u=u, ubar=np.tile(np.asarray(u, dtype=float), (n, 1)), xbar=xbar)
 
 
 def brake_in_lane(ctx: StepContext) -> Decision:
@@ -452,7 +469,7 @@ def brake_in_lane(ctx: StepContext) -> Decision:
     else:
         base, x_ref = ctx.candidate.solution, ctx.candidate.x_ref
         reason = "no verified backup: maximum braking in lane"
-    sol = replace(base, u=u, status="infeasible")
+    sol = replace(applied_motion(setup, base, ctx.x, u), status="infeasible")
     backup = braking_backup(setup, ctx.perception, ctx.x, rv.lane_d, plan=stop)
     return ctx.decision("brake_in_lane", "infeasible", reason, sol, x_ref, backup)
 
