@@ -71,6 +71,15 @@ def run(steps: int) -> dict[str, NDArray[Any]]:
     statuses: list[str] = []
     reasons: list[str] = []
     episode: list[int] = []
+
+    def keep(u: Any, xbar: Any, status: Any, reason: Any, ep: int) -> None:
+        """Record one step: applied input, nominal plan (flattened), status, reason, episode."""
+        us.append(np.asarray(u, dtype=np.float64))
+        xbars.append(np.asarray(xbar, dtype=np.float64).ravel())
+        statuses.append(str(status))
+        reasons.append(str(reason))
+        episode.append(ep)
+
     k = 0
     for scenario in SCENARIOS:
         for name in POLICIES:
@@ -81,11 +90,7 @@ def run(steps: int) -> dict[str, NDArray[Any]]:
             for t in range(steps):
                 _, _, terminated, truncated, info = env.step(policy_action(name, t, rng, held))
                 sh = info["shield"]
-                us.append(np.asarray(sh["u_applied"], dtype=np.float64))
-                xbars.append(np.asarray(sh["certificate"].xbar, dtype=np.float64).ravel())
-                statuses.append(str(sh["status"]))
-                reasons.append(str(sh["reason"]))
-                episode.append(k)
+                keep(sh["u_applied"], sh["certificate"].xbar, sh["status"], sh["reason"], k)
                 if terminated or truncated:
                     break
             env.close()
@@ -102,12 +107,8 @@ def run(steps: int) -> dict[str, NDArray[Any]]:
                 n_run += 1
                 action, _ = agent.predict(obs)
                 res = agent.last_result
-                us.append(np.asarray(res.u, dtype=np.float64))
                 xbar = np.zeros(0) if res.mpc is None else res.mpc.xbar
-                xbars.append(np.asarray(xbar, dtype=np.float64).ravel())
-                statuses.append(str(res.status))
-                reasons.append(str(res.reason))
-                episode.append(k)
+                keep(res.u, xbar, res.status, res.reason, k)
                 obs, _, terminated, truncated, _ = base.step(action)
                 if terminated or truncated:
                     break

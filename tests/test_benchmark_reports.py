@@ -235,7 +235,9 @@ def test_provenance_line_names_the_date_command_and_sources() -> None:
     from safe_tube_env.evaluation import code_fingerprint
     from safe_tube_env.provenance import with_provenance
 
-    text = with_provenance("# Title\n\nbody\n", ["/somewhere/benchmarks/x.py", "--n", "3"])
+    # the script as the interpreter sees it: an absolute path into the clone's benchmarks/
+    script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "x.py")
+    text = with_provenance("# Title\n\nbody\n", [script, "--n", "3"])
     head, blank, line, *rest = text.splitlines()
     assert head == "# Title" and blank == "" and rest[-1] == "body"
     assert re.fullmatch(
