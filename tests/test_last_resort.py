@@ -9,7 +9,9 @@ resort the braking plan is checked against the occupancy, followed and committed
 
 The independent truth is the simulator's collision flag on the true state: the fixed shield
 must not collide on the episode, and the control (the switch off, everything else equal) must
-still collide there, so the test exercises the hazard.
+still collide there, so the test exercises the hazard. Both run with the planner's following
+distance off (``following_distance=False``): with it the planner keeps its distance to the
+parked car on this seed and the hazard no longer arises, while the last resort is what is tested.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ def _run(checked: bool) -> dict[str, Any]:
     env = gym.make("SafeTube-v0", scenario="overtake", noise="paper")
     try:
         obs, info = env.reset(seed=SEED)
-        agent = NominalMPCAgent(env, ShieldConfig(checked_last_resort=checked))
+        agent = NominalMPCAgent(
+            env, ShieldConfig(checked_last_resort=checked, following_distance=False)
+        )
         statuses: list[str] = []
         for step in range(STEPS):
             action, _ = agent.predict(obs)

@@ -77,10 +77,12 @@ from safe_tube_env.planning.collision import (
     collision_and_clearance,
     occupancy_arrays,
 )
+from safe_tube_env.planning.following import Leaders, too_close
 from safe_tube_env.planning.frenet import FrenetState
 from safe_tube_env.planning.planner_config import (
     COLLISION,
     CURVATURE,
+    FOLLOWING,
     OFF_ROAD,
     OK,
     SPEED,
@@ -381,6 +383,7 @@ class FrenetPlanner:
         ego_width: float = 2.0,
         reference_speed: float | None = None,
         target_offset: float = 0.0,
+        following: Leaders | None = None,
     ) -> Plan:
         """Plan one cycle: sample, evaluate, check and rank every candidate.
 
@@ -398,6 +401,10 @@ class FrenetPlanner:
             Desired speed ``v_ref``, m/s; default ``road.speed_limit``.
         target_offset : float, optional
             Preferred lateral offset ``d_ref`` in the cost, m (0: the reference lane).
+        following : Leaders or None, optional
+            Cars ahead to keep the following distance to
+            (:func:`~safe_tube_env.planning.following.too_close`); candidates that close in
+            beyond it are rejected with the reason ``"following"``. ``None``: no such check.
 
         Returns
         -------
@@ -468,6 +475,11 @@ class FrenetPlanner:
             0.5 * ego_length,
             0.5 * ego_width,
         )
+        if following is not None and following.n:
+            close = too_close(
+                self._t, s, s_dot, d, d_t, following, 0.5 * ego_length, 0.5 * ego_width
+            ).reshape(-1)
+            reason[close & (reason == OK)] = FOLLOWING
         arr = occupancy_arrays(occupancy, cfg.dt, self.occupancy_cache)
         collide, s_obs = collision_and_clearance(
             x,

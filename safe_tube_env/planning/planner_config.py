@@ -40,8 +40,9 @@ REJECTION_REASONS: tuple[str, ...] = (
     "curvature",
     "off_road",
     "collision",
+    "following",
 )
-OK, SPEED, ACCELERATION, CURVATURE, OFF_ROAD, COLLISION = range(6)
+OK, SPEED, ACCELERATION, CURVATURE, OFF_ROAD, COLLISION, FOLLOWING = range(7)
 TOL = 1e-6
 V_EPS = 1e-9  # speed below which a car counts as standing (as in planning.frenet)
 

@@ -272,6 +272,12 @@ class ShieldConfig:
         :func:`~safe_tube_env.shield.plan.fresh_start`). Off, the car is taken to drive straight:
         in a bend the plan then starts with a lateral acceleration ``-v^2 kappa`` toward the
         outside (the behaviour of 0.1.0).
+    following_distance : bool
+        With ``backup_check``: the planner rejects candidates that close in on a car ahead
+        beyond the distance from which a braking backup stays clear of that car braking at
+        ``obstacle_brake`` (RSS's safe longitudinal distance,
+        :mod:`safe_tube_env.planning.following`; default on). Off, the planner keeps only clear
+        of the nominal prediction, and the backup check refuses the plans that come closer.
     lane_change_backups : bool
         Also try the backups that brake along the current plan's lane change, toward its target
         offset, for a candidate that tracks the plan (default on). Off, every backup brakes
@@ -323,6 +329,7 @@ class ShieldConfig:
     hold_beside_in_lane: bool = True
     plan_continuity: bool = True
     fresh_start_on_road: bool = True
+    following_distance: bool = True
     lane_change_backups: bool = True
     nonnegative_speed: bool = True
     ladder: tuple[str, ...] = LADDER
@@ -480,6 +487,7 @@ PAPER_PIPELINE = ShieldConfig(
     untrackable_continuation=False,
     least_bad_continuation=False,
     accelerating_backups="never",
+    following_distance=False,
 )
 """The paper's pipeline without the model-predictive backup layer: prediction, Frenet plan,
 IRIS, GP-learned ``W`` and the (tube) MPC, with no backup check and no continuation rules (the

@@ -20,6 +20,7 @@ from safe_tube_env.control.mpc import NominalMPC, TubeMPC
 from safe_tube_env.learning import DisturbanceBound
 from safe_tube_env.perception import Perception
 from safe_tube_env.planning import FrenetPlanner, Plan
+from safe_tube_env.planning.following import Leaders
 from safe_tube_env.planning.frenet import FrenetState, cartesian_to_frenet, frenet_to_cartesian
 from safe_tube_env.planning.frenet_planner import first_conflict_steps
 from safe_tube_env.planning.replan import replan_start
@@ -31,7 +32,7 @@ from safe_tube_env.shield.types import Setup
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PlanStep", "fresh_start", "plan_step", "previous_plan_clear"]
+__all__ = ["PlanStep", "following_leaders", "fresh_start", "plan_step", "previous_plan_clear"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,48 @@ def previous_plan_clear(
         rest, occ, ego_length=length, ego_width=width, config=setup.planner
     )
     return bool(np.all(first >= rest.t.shape[0]))
+
+
+def following_leaders(setup: Setup, perception: Perception, a_brake: float) -> Leaders:
+    """The cars ahead the plan keeps its following distance to (``following_distance``).
+
+    Every perceived car that moves the road's way (heading within 45° of the reference line's
+    at its arc length) and lies within the road's band widened by its half width, in the road's
+    Frenet frame, with its speed less the speed accuracy as the lower bound. The backups brake
+    at ``a_brake`` (m/s², negative), the leaders at ``obstacle_brake``; the position error is
+    the norm of the sensor's position bounds.
+    """
+    road = perception.road
+    ref = road.reference
+    rows: list[tuple[float, float, float, float, float]] = []
+    e_v = setup.envelope.speed_accuracy
+    for ob in perception.obstacles:
+        st = np.asarray(ob.state, dtype=float)
+        s_arr, d_arr = ref.to_frenet(st[:2])
+        s_i, d_i = float(s_arr), float(d_arr)
+        half_w = 0.5 * float(ob.width)
+        if not road.d_min - half_w <= d_i <= road.d_max + half_w:
+            continue
+        th_ref = float(ref.evaluate(np.array([s_i]))[2][0])
+        rel = float(st[3]) - th_ref
+        if np.cos(rel) <= np.cos(np.pi / 4):
+            continue
+        v_lo = max(float(st[2]) * float(np.cos(rel)) - e_v, 0.0)
+        rows.append((s_i, d_i, v_lo, 0.5 * float(ob.length), half_w))
+    arr = np.array(rows, dtype=float).reshape(-1, 5)
+    acc = setup.config.sensor_accuracy
+    return Leaders(
+        s=arr[:, 0].copy(),
+        d=arr[:, 1].copy(),
+        v_lo=arr[:, 2].copy(),
+        half_length=arr[:, 3].copy(),
+        half_width=arr[:, 4].copy(),
+        ego_brake=max(-float(a_brake), 1e-3),
+        leader_brake=float(setup.envelope.brake),
+        reaction=float(setup.dt),
+        position_accuracy=float(np.hypot(acc[0], acc[1])),
+        kappa_max=float(setup.planner.kappa_max),
+    )
 
 
 def fresh_start(
@@ -199,6 +242,9 @@ def plan_step(
         if cfg.hold_beside_in_lane:
             beside = beside_in_other_lane(perception.obstacles, x, perception.ego_width)
             occ_plan = hold_in_lane(occ, perception.obstacles, beside, setup.prediction)
+        following = None
+        if cfg.following_distance and cfg.backup_check:
+            following = following_leaders(setup, perception, state.a_brake)
         new_plan = planner.plan(
             start,
             occ_plan,
@@ -206,6 +252,7 @@ def plan_step(
             ego_length=length,
             ego_width=width,
             reference_speed=perception.reference_speed,
+            following=following,
         )
         if new_plan.feasible or not previous_plan_clear(
             setup, perception, plan, plan_time, occ_plan, length, width
