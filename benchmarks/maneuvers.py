@@ -49,7 +49,8 @@ import numpy as np
 
 import safe_tube_env  # noqa: F401  (registers the envs)
 from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
-from safe_tube_env.evaluation import _PlannerOracle, code_fingerprint
+from safe_tube_env.evaluation import code_fingerprint
+from safe_tube_env.evaluation_oracles import PlannerOracle
 from safe_tube_env.liveness import CRAWL_SPEED, road_ahead_clear, stall_runs
 from safe_tube_env.wrappers import ShieldConfig
 
@@ -84,7 +85,7 @@ def record(
     elif controller == "nominal":
         agent = NominalMPCAgent(env)
     elif controller == "planner-oracle":
-        agent = _PlannerOracle(env)
+        agent = PlannerOracle(env)
     else:
         raise ValueError(f"controller must be one of {tuple(LABELS)}, got {controller!r}")
     ref = info["perception"].road.reference
