@@ -89,7 +89,7 @@ class SoundnessMonitor:
     def observe(self, step: int, info: dict[str, Any]) -> None:
         """Check the current true footprints, then predict from the current perception."""
         base = self.base
-        traffic = base._traffic
+        traffic = base.true_traffic
         states = traffic.states()
         sizes = traffic.sizes()
         present = traffic.present(traffic.n)

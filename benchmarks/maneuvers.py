@@ -89,7 +89,7 @@ def record(
     else:
         raise ValueError(f"controller must be one of {tuple(LABELS)}, got {controller!r}")
     ref = info["perception"].road.reference
-    target = next(i for i, c in enumerate(base._traffic.cars) if c.spec.is_target)
+    target = next(i for i, c in enumerate(base.true_traffic.cars) if c.spec.is_target)
     out: dict[str, list[Any]] = {
         k: [] for k in ("t", "true", "perceived", "v", "cars", "d_true", "d_perceived")
     }
@@ -101,7 +101,7 @@ def record(
         obs, _, term, trunc, info = env.step(action)
         xt = np.asarray(info["true_state"], dtype=float)
         p = info["perception"]
-        cars = base._traffic.states()  # evaluation reads the simulator's truth
+        cars = base.true_traffic.states()  # evaluation reads the simulator's truth
         out["t"].append(float(info["time"]))
         out["true"].append(xt[:2].tolist())
         out["perceived"].append(np.asarray(p.ego[:2], dtype=float).tolist())
@@ -121,8 +121,8 @@ def record(
                 xt,
                 base.config.ego_length,
                 base.config.ego_width,
-                base._traffic.states(),
-                base._traffic.sizes(),
+                base.true_traffic.states(),
+                base.true_traffic.sizes(),
                 ref,
             )
         )
@@ -147,7 +147,7 @@ def log_decisions(scenario: str, seed: int, noise: str, every: int = 10) -> None
     base: Any = env.unwrapped
     agent = TubeMPCAgent(env)
     ref = info["perception"].road.reference
-    target = next(i for i, c in enumerate(base._traffic.cars) if c.spec.is_target)
+    target = next(i for i, c in enumerate(base.true_traffic.cars) if c.spec.is_target)
     k = 0
     while True:
         action, _ = agent.predict(obs)
@@ -157,7 +157,7 @@ def log_decisions(scenario: str, seed: int, noise: str, every: int = 10) -> None
         if k % every == 0 or res.status != "ok":
             xt = info["true_state"]
             s, d = (float(z) for z in ref.to_frenet(np.asarray(xt[:2])))
-            s_t = float(ref.to_frenet(base._traffic.states()[target, :2])[0])
+            s_t = float(ref.to_frenet(base.true_traffic.states()[target, :2])[0])
             plan = res.plan
             counts = plan.candidates.counts() if plan.candidates is not None else {}
             rejected = {n: c for n, c in counts.items() if n != "ok" and c}

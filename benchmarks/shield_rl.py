@@ -334,7 +334,7 @@ def diagnose_job(job: dict[str, Any]) -> dict[str, Any]:
             )
             done = bool(term or trunc)
         x = info["true_state"]
-        cars = base._traffic.states()
+        cars = base.true_traffic.states()
         j = int(np.argmin(np.hypot(cars[:, 0] - x[0], cars[:, 1] - x[1]))) if len(cars) else -1
         rel = cars[j, :2] - x[:2] if j >= 0 else np.zeros(2)
         c, s_ = np.cos(x[3]), np.sin(x[3])

@@ -58,7 +58,7 @@ def relative_headings(env_id: str, episodes: int, seed0: int) -> tuple[np.ndarra
             act = rng.uniform(-1.0, 1.0, 2).astype(np.float32)
             _, _, term, trunc, _ = env.step(act)
             done, k = term or trunc, k + 1
-            traffic = base._traffic
+            traffic = base.true_traffic
             states = traffic.states()
             for i in range(len(states)):
                 lane = traffic.lane_of(i)

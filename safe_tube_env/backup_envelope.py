@@ -128,7 +128,8 @@ class PreparedObstacles:
     lane_of : ndarray of int, shape (n,)
         Index of the car's lane in ``tables`` (-1: no lane).
     tables : ndarray, shape (L, M, 9)
-        The distinct lanes' segment tables (``ReferenceLine._table``), zero-padded to ``M`` rows.
+        The distinct lanes' segment tables (``ReferenceLine.segment_table``), zero-padded to
+        ``M`` rows.
     rows : ndarray of int, shape (L,)
         Number of rows of each lane's table.
     indices : ndarray of int, shape (n,)
@@ -194,11 +195,11 @@ class PreparedObstacles:
             if o.lane is not None:
                 groups.setdefault(id(o.lane), (o.lane, []))[1].append(i)
         lanes = [lane for lane, _ in groups.values()]
-        rows = np.array([lane._table.shape[0] for lane in lanes], dtype=np.int64)
+        rows = np.array([lane.segment_table.shape[0] for lane in lanes], dtype=np.int64)
         tables = np.zeros((len(lanes), int(rows.max()) if len(lanes) else 1, 9))
         for li, (lane, members) in enumerate(groups.values()):
             idx = np.asarray(members, dtype=np.intp)
-            tables[li, : rows[li]] = lane._table
+            tables[li, : rows[li]] = lane.segment_table
             s_i, d_i = lane.to_frenet(st[idx, :2])
             s_i, d_i = np.atleast_1d(s_i), np.atleast_1d(d_i)
             _, _, th_lane, _ = lane.evaluate(s_i)

@@ -152,7 +152,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         collision |= bool(info["collision"])
         offroad |= bool(info["offroad"])
         tgt = target_xy(base)
-        traffic = base._traffic  # evaluation reads the simulator's truth
+        traffic = base.true_traffic  # evaluation reads the simulator's truth
         live_t.append(float(info["time"]))
         live_v.append(float(xt[2]))
         live_clear.append(

@@ -77,7 +77,7 @@ def oracle_heading_frame_table(
 
 def target_xy(base: Any) -> np.ndarray | None:
     """EVALUATION ONLY: the true position of the scenario's target car (None if there is none)."""
-    traffic = base._traffic  # evaluation reads the simulator's truth
+    traffic = base.true_traffic  # evaluation reads the simulator's truth
     idx = [i for i, c in enumerate(traffic.cars) if c.spec.is_target]
     if not idx:
         return None
@@ -120,8 +120,8 @@ class PlannerOracle:
 
         base = self.env.unwrapped
         p = base.perception
-        traffic = base._traffic
-        x = np.asarray(base._x, dtype=float)
+        traffic = base.true_traffic
+        x = np.asarray(base.true_state, dtype=float)
         states = traffic.states()
         sizes = traffic.sizes()
         seen = np.flatnonzero(

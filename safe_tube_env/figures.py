@@ -134,7 +134,7 @@ def trace_episode(
     base: Any = env.unwrapped
     obs, info = env.reset(seed=seed)
     agent = _make_agent(env, controller)
-    traffic = base._traffic  # evaluation reads the simulator's truth
+    traffic = base.true_traffic  # evaluation reads the simulator's truth
     flags = np.array([c.spec.is_target for c in traffic.cars], dtype=float)
     keys = ("t", "true", "perceived", "v", "target", "dist_true", "dist_perceived", "cars")
     tr: dict[str, list[Any]] = {k: [] for k in (*keys, "iris", "iris_t")}

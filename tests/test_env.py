@@ -72,7 +72,7 @@ def test_perception_error_bounded_and_nonzero(scenario: str) -> None:
         e = info["perception"].ego - info["true_state"]
         e[3] = (e[3] + np.pi) % (2 * np.pi) - np.pi
         errs.append(e)
-        tr = env.unwrapped._traffic.states()  # type: ignore[attr-defined]
+        tr = env.unwrapped.true_traffic.states()  # type: ignore[attr-defined]
         for ob in info["perception"].obstacles:
             obstacle_errs.append(np.min(np.abs(tr - ob.state).max(axis=1)))
         if term or trunc:
@@ -102,7 +102,7 @@ def test_perception_error_is_a_bounded_slow_walk(scenario: str) -> None:
             e[3] = (e[3] + np.pi) % (2 * np.pi) - np.pi
             errs_ep.append(e)
             # obstacles in spec order: the env perceives every car in sensor range
-            tr = base._traffic.states()  # type: ignore[attr-defined]
+            tr = base.true_traffic.states()  # type: ignore[attr-defined]
             row = np.full((len(tr), 4), np.nan)
             for ob in info["perception"].obstacles:
                 i = int(np.argmin(np.abs(tr - ob.state).max(axis=1)))

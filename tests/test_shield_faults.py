@@ -43,8 +43,8 @@ class PerceptionFault(gym.Wrapper[Any, Any, Any, Any]):
 
     def _handed(self, info: dict[str, Any]) -> dict[str, Any]:
         base = cast(SafeTubeEnv, self.env.unwrapped)
-        assert base._traffic is not None
-        truth = base._traffic.states()
+        assert base.true_traffic is not None
+        truth = base.true_traffic.states()
         if self.k in self.steps:
             info["perception"] = self.fault(info["perception"], truth)
         self.truth.append(truth)

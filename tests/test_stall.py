@@ -21,7 +21,7 @@ from safe_tube_env.liveness import CRAWL_SPEED, road_ahead_clear
 
 def _clear(env: Any, x: np.ndarray) -> bool:
     base = env.unwrapped
-    traffic = base._traffic  # the test reads the simulator's truth
+    traffic = base.true_traffic  # the test reads the simulator's truth
     return road_ahead_clear(
         x,
         base.config.ego_length,

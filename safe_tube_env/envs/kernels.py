@@ -52,10 +52,10 @@ def reference_arrays(ref: ReferenceLine) -> tuple[FloatArray, FloatArray, FloatA
         Arc length at each segment start, m.
     """
     return (
-        np.ascontiguousarray(ref._pose0, dtype=np.float64),
-        np.ascontiguousarray(ref._kappa, dtype=np.float64),
-        np.ascontiguousarray(ref._len, dtype=np.float64),
-        np.ascontiguousarray(ref._s0, dtype=np.float64),
+        np.ascontiguousarray(ref.segment_poses, dtype=np.float64),
+        np.ascontiguousarray(ref.segment_curvatures, dtype=np.float64),
+        np.ascontiguousarray(ref.segment_lengths, dtype=np.float64),
+        np.ascontiguousarray(ref.segment_starts, dtype=np.float64),
     )
 
 

@@ -302,6 +302,24 @@ class SafeTubeEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise RuntimeError("call reset() first")
         return self._perception
 
+    @property
+    def true_traffic(self) -> Traffic | ReplayTraffic | None:
+        """EVALUATION ONLY: the simulator's traffic, with the true road-user states.
+
+        The object the env steps (not a copy), ``None`` before the first reset. No shield or
+        agent may read it: it is for benchmarks and tests that measure against the truth.
+        """
+        return self._traffic
+
+    @property
+    def true_state(self) -> FloatArray:
+        """EVALUATION ONLY: the ego's true state ``[p_x, p_y, v, theta]`` (m, m, m/s, rad).
+
+        The array the env steps (not a copy; do not write to it). Shields and agents see the
+        perceived state (:attr:`perception`) only.
+        """
+        return self._x
+
     def oracle_noise(self) -> NoiseConfig:
         """EVALUATION ONLY: the true noise bounds and plant mismatch (controllers must not read)."""
         return self._noise

@@ -43,7 +43,24 @@ class Ellipsoid:
         self._d = dv
 
     @classmethod
-    def _trusted(cls, C: FloatArray, d: FloatArray) -> Ellipsoid:
+    def from_arrays_unchecked(cls, C: FloatArray, d: FloatArray) -> Ellipsoid:
+        """An ellipsoid wrapping arrays the caller guarantees valid, without copying (fast path).
+
+        Skips the constructor's checks and copies: that ``C`` is a finite nonsingular float64
+        (n, n) matrix and ``d`` a finite float64 (n,) vector. The arrays are not copied, and are
+        made read-only in place, so the caller must not write to them afterwards.
+
+        Parameters
+        ----------
+        C : ndarray of float64, shape (n, n)
+            Finite nonsingular shape matrix (not checked).
+        d : ndarray of float64, shape (n,)
+            Finite center (not checked).
+
+        Returns
+        -------
+        Ellipsoid
+        """
         obj = cls.__new__(cls)
         C.setflags(write=False)
         d.setflags(write=False)
@@ -101,7 +118,7 @@ def _mvie_nd(A: FloatArray, b: FloatArray, gap: float) -> tuple[FloatArray, Floa
     """n-D barrier-Newton MVIE (same barrier as the 2-D kernel, numpy, vech parametrization)."""
     n = A.shape[1]
     m = A.shape[0]
-    P = HPolytope._trusted(A.copy(), b.copy())
+    P = HPolytope.from_arrays_unchecked(A.copy(), b.copy())
     c, r = P.chebyshev_center()
     if not (np.isfinite(r) and r > 0):
         raise ValueError("the polytope must be bounded with a non-empty interior")
@@ -199,12 +216,12 @@ def maximum_volume_inscribed_ellipsoid(polytope: HPolytope, gap: float = 1e-10) 
     A = A / norms[:, None]
     b = b / norms
     if polytope.dim == 2:
-        if not HPolytope._trusted(A, b).is_bounded():
+        if not HPolytope.from_arrays_unchecked(A, b).is_bounded():
             raise ValueError("the polytope must be bounded")
         z, ok = mvie_polygon(A, b, gap)
         if not ok:
             raise ValueError("the polytope must be bounded with a non-empty interior")
         C = np.array([[z[0], z[1]], [z[1], z[2]]])
-        return Ellipsoid._trusted(C, z[3:].copy())
+        return Ellipsoid.from_arrays_unchecked(C, z[3:].copy())
     C, d = _mvie_nd(A, b, gap)
-    return Ellipsoid._trusted(C, d)
+    return Ellipsoid.from_arrays_unchecked(C, d)

@@ -79,8 +79,24 @@ class HPolytope:
         self._b = b_arr
 
     @classmethod
-    def _trusted(cls, A: FloatArray, b: FloatArray) -> HPolytope:
-        """Wrap already validated float64 arrays without copying (internal fast path)."""
+    def from_arrays_unchecked(cls, A: FloatArray, b: FloatArray) -> HPolytope:
+        """A polytope wrapping arrays the caller guarantees valid, without copying (fast path).
+
+        Skips the constructor's checks and copies: that ``A`` and ``b`` are finite float64
+        arrays of shapes (m, n) with n >= 1 and (m,). The arrays are not copied, and are made
+        read-only in place, so the caller must not write to them afterwards.
+
+        Parameters
+        ----------
+        A : ndarray of float64, shape (m, n)
+            Finite constraint normals (not checked).
+        b : ndarray of float64, shape (m,)
+            Finite offsets (not checked).
+
+        Returns
+        -------
+        HPolytope
+        """
         obj = cls.__new__(cls)
         A.setflags(write=False)
         b.setflags(write=False)
@@ -106,7 +122,7 @@ class HPolytope:
             raise ValueError("from_box needs lo <= hi")
         n = lo_a.shape[0]
         eye = np.eye(n)
-        return cls._trusted(np.vstack([eye, -eye]), np.concatenate([hi_a, -lo_a]))
+        return cls.from_arrays_unchecked(np.vstack([eye, -eye]), np.concatenate([hi_a, -lo_a]))
 
     @classmethod
     def from_vertices(cls, V: ArrayLike) -> HPolytope:
@@ -133,17 +149,19 @@ class HPolytope:
                 nrm = np.array([-t[1], t[0]])
                 A = np.array([nrm, -nrm, t, -t])
                 b = np.array([nrm @ hull[0], -nrm @ hull[0], t @ hull[1], -t @ hull[0]])
-                return cls._trusted(A, b)
+                return cls.from_arrays_unchecked(A, b)
             edges = np.roll(hull, -1, axis=0) - hull
             normals = np.column_stack([edges[:, 1], -edges[:, 0]])  # outward for CCW
             normals /= np.linalg.norm(normals, axis=1, keepdims=True)
             b = np.einsum("ij,ij->i", normals, hull)
-            return cls._trusted(normals, b)
+            return cls.from_arrays_unchecked(normals, b)
         from scipy.spatial import ConvexHull
 
         ch = ConvexHull(pts)
         eq = np.unique(np.round(ch.equations, 12), axis=0)
-        return cls._trusted(np.ascontiguousarray(eq[:, :-1]), np.ascontiguousarray(-eq[:, -1]))
+        return cls.from_arrays_unchecked(
+            np.ascontiguousarray(eq[:, :-1]), np.ascontiguousarray(-eq[:, -1])
+        )
 
     # ------------------------------------------------------------------ basic properties
     @property
@@ -249,12 +267,14 @@ class HPolytope:
         """Intersection ``self ∩ other`` (rows stacked, not reduced)."""
         if other.dim != self.dim:
             raise ValueError("dimension mismatch")
-        return HPolytope._trusted(np.vstack([self._A, other.A]), np.concatenate([self._b, other.b]))
+        return HPolytope.from_arrays_unchecked(
+            np.vstack([self._A, other.A]), np.concatenate([self._b, other.b])
+        )
 
     def translate(self, t: ArrayLike) -> HPolytope:
         """The set ``P + t``, ``t`` of shape (n,)."""
         tv = _as_finite(t, "t").reshape(self.dim)
-        return HPolytope._trusted(self._A.copy(), self._b + self._A @ tv)
+        return HPolytope.from_arrays_unchecked(self._A.copy(), self._b + self._A @ tv)
 
     def pontryagin_difference(self, other: SupportFunctionSet) -> HPolytope:
         """Exact ``P ⊖ S = {x : x + s in P for all s in S} = {x : A x <= b - h_S(A_j)}``.
@@ -267,7 +287,7 @@ class HPolytope:
         other : object with ``support(directions) -> (m,)``
         """
         h = np.asarray(other.support(self._A), dtype=np.float64).reshape(self.n_constraints)
-        return HPolytope._trusted(self._A.copy(), self._b - h)
+        return HPolytope.from_arrays_unchecked(self._A.copy(), self._b - h)
 
     # ------------------------------------------------------------------ 2-D closed forms
     def _vertices_2d(self, tol: float = 1e-9) -> FloatArray:
@@ -383,7 +403,7 @@ class HPolytope:
                     if len(cand):
                         keep.append(int(cand[np.argmin(res[cand])]))
                 keep = sorted(set(keep))
-                return HPolytope._trusted(An[keep].copy(), bn[keep].copy())
+                return HPolytope.from_arrays_unchecked(An[keep].copy(), bn[keep].copy())
         keep_mask = np.ones(self.n_constraints, dtype=bool)
         for j in range(self.n_constraints):
             others = keep_mask.copy()
@@ -393,13 +413,13 @@ class HPolytope:
             res = linprog(-A[j], A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * self.dim)
             if res.status == 0 and -res.fun <= b[j] + tol:
                 keep_mask[j] = False
-        return HPolytope._trusted(A[keep_mask].copy(), b[keep_mask].copy())
+        return HPolytope.from_arrays_unchecked(A[keep_mask].copy(), b[keep_mask].copy())
 
 
 def stack(polytopes: Sequence[HPolytope]) -> HPolytope:
     """Intersection of several polytopes of equal dimension (rows concatenated)."""
     if not polytopes:
         raise ValueError("need at least one polytope")
-    return HPolytope._trusted(
+    return HPolytope.from_arrays_unchecked(
         np.vstack([p.A for p in polytopes]), np.concatenate([p.b for p in polytopes])
     )

@@ -239,8 +239,8 @@ def iris(
         st = "ok"
     C = np.array([[z[0], z[1]], [z[1], z[2]]])
     return IrisRegion(
-        polytope=HPolytope._trusted(A, b),
-        ellipse=Ellipsoid._trusted(C, z[3:].copy()),
+        polytope=HPolytope.from_arrays_unchecked(A, b),
+        ellipse=Ellipsoid.from_arrays_unchecked(C, z[3:].copy()),
         iterations=int(iters),
         status=st,
         n_required_kept=int(kept),

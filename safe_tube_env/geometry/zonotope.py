@@ -277,7 +277,7 @@ class Zonotope:
             N = np.vstack([N, t[None, :]])
         A = np.vstack([N, -N])
         b = A @ c + np.abs(A @ G).sum(axis=1)
-        return HPolytope._trusted(A, b)
+        return HPolytope.from_arrays_unchecked(A, b)
 
     def vertices(self) -> FloatArray:
         """Vertices of a 2-D zonotope in counter-clockwise order, shape (2 m', 2).

@@ -250,7 +250,7 @@ def cartesian_to_frenet(
         and type(kappa) in _SCALAR_TYPES
     ):
         fs, fs_dot, fs_ddot, fd, fd_dot, fd_ddot, inside = _cartesian_to_frenet_point(
-            reference._table,
+            reference.segment_table,
             float(x),  # type: ignore[arg-type]
             float(y),  # type: ignore[arg-type]
             float(theta),  # type: ignore[arg-type]
@@ -266,7 +266,7 @@ def cartesian_to_frenet(
     x, y, theta, v, a, kappa = np.broadcast_arrays(
         *(np.asarray(z, dtype=float) for z in (x, y, theta, v, a, kappa))
     )
-    s, d = reference._project(x, y)
+    s, d = reference.project_xy(x, y)
     _, _, rth, rk = reference.evaluate(s)
     one_kd = 1.0 - rk * d
     if np.any(one_kd <= 0.0):
@@ -303,7 +303,9 @@ def cartesian_to_frenet(
 def _cartesian_to_frenet_point(
     table: FloatArray, x: float, y: float, theta: float, v: float, a: float, kappa: float
 ) -> tuple[float, float, float, float, float, float, bool]:
-    """:func:`cartesian_to_frenet` of one state (floats; ``table`` is ``ReferenceLine._table``).
+    """:func:`cartesian_to_frenet` of one state, from floats and a segment table.
+
+    ``table`` is :attr:`ReferenceLine.segment_table`.
 
     Returns ``s, s_dot, s_ddot, d, d_dot, d_ddot`` and whether ``1 - kappa_r d > 0`` (or NaN).
     """

@@ -31,8 +31,10 @@ def _lane_window(lane: ReferenceLine, state: FloatArray, r: float) -> tuple[floa
     s_arr, d_arr = lane.to_frenet(np.asarray(state[:2], dtype=float))
     s0 = float(s_arr)
     reach = 2.0 * r + 1.0
-    meet = (lane._s0 + lane._len >= s0 - reach) & (lane._s0 <= s0 + reach)
-    kappa = np.abs(lane._kappa[meet])
+    meet = (lane.segment_starts + lane.segment_lengths >= s0 - reach) & (
+        lane.segment_starts <= s0 + reach
+    )
+    kappa = np.abs(lane.segment_curvatures[meet])
     return s0, abs(float(d_arr)) + r, float(kappa.max()) if kappa.size else 0.0
 
 

@@ -79,7 +79,7 @@ class Occupancy:
         object.__setattr__(self, "owner", owner)
 
     @classmethod
-    def _trusted(
+    def from_validated(
         cls,
         polygons: FloatArray,
         times: FloatArray,
@@ -87,9 +87,30 @@ class Occupancy:
         short_term_steps: int,
         owner: IntArray,
     ) -> Occupancy:
-        """Construct without validation, from arrays already of the checked types and shapes
-        (``polygons`` float64 (K, n_polygons, 4, 2), ``times`` float64 (K,), ``owner`` int64
-        (n_polygons,) using every index): for :func:`predict` and :meth:`select`."""
+        """An occupancy from arrays the caller guarantees valid, without the checks (fast path).
+
+        Skips every check and conversion of the constructor: the shapes of ``polygons`` and
+        ``times``, the range of ``short_term_steps``, the dtype and shape of ``owner`` and that
+        it uses every obstacle index. The arrays are stored as given, not copied. For
+        :func:`~safe_tube_env.prediction.predict` and :meth:`select`, which build them so.
+
+        Parameters
+        ----------
+        polygons : ndarray of float64, shape (K, n_polygons, 4, 2)
+            As in the class; the caller guarantees dtype and shape.
+        times : ndarray of float64, shape (K,)
+            As in the class.
+        dt : float
+            Step length, s.
+        short_term_steps : int
+            In ``[0, K]``.
+        owner : ndarray of int64, shape (n_polygons,)
+            Using every index ``0..n_obstacles-1`` (not checked).
+
+        Returns
+        -------
+        Occupancy
+        """
         occ = object.__new__(cls)
         object.__setattr__(occ, "polygons", polygons)
         object.__setattr__(occ, "times", times)
@@ -163,7 +184,7 @@ class Occupancy:
             raise ValueError(
                 f"obstacles must be distinct indices in 0..{self.n_obstacles - 1}, got {keep}"
             )
-        return Occupancy._trusted(
+        return Occupancy.from_validated(
             self.polygons[:, order[:n_kept]],
             self.times,
             self.dt,

@@ -33,7 +33,7 @@ def particle_kernel(
 ) -> None:
     """Fill ``out`` (T - 1, n, splits, 4, 2) with the swept particle footprints.
 
-    Obstacle ``o`` follows the lane whose ``ReferenceLine._table`` is rows
+    Obstacle ``o`` follows the lane whose ``ReferenceLine.segment_table`` is rows
     ``lane_first[o] .. + lane_count[o]`` of ``tables`` (the lanes' tables stacked;
     ``lane_count[o] = 0``: constant velocity) over ``times`` (T,), projected and evaluated by the
     reference line's own kernels (``to_frenet``, ``evaluate``, ``frenet_to_cartesian``).

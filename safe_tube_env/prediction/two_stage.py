@@ -80,7 +80,7 @@ def predict(
             lengths[i] = float(o.length)
             widths[i] = float(o.width)
             if o.lane is not None:
-                table = o.lane._table
+                table = o.lane.segment_table
                 start = first_row.get(id(o.lane))
                 if start is None:
                     first_row[id(o.lane)] = start = rows
@@ -123,7 +123,7 @@ def predict(
                 m,
                 polygons[n_short:].reshape(n_steps - n_short, n, m, 4, 2),
             )
-    return Occupancy._trusted(polygons, times, float(dt), n_short, owner)
+    return Occupancy.from_validated(polygons, times, float(dt), n_short, owner)
 
 
 def hold_in_lane(
@@ -173,4 +173,4 @@ def hold_in_lane(
     polygons[:n_short, cols] = held.polygons[:n_short]
     owner = occupancy.owner
     assert owner is not None  # set by Occupancy.__post_init__
-    return Occupancy._trusted(polygons, occupancy.times, occupancy.dt, n_short, owner)
+    return Occupancy.from_validated(polygons, occupancy.times, occupancy.dt, n_short, owner)

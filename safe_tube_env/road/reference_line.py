@@ -46,7 +46,7 @@ __all__ = ["ReferenceLine", "Road", "Segment", "evaluate_point", "project_point"
 _EXTENSION = 2000.0  # m of straight tangent added before the start and after the end
 _F64: Any = np.float64  # 0-d results of evaluate() are numpy float64 scalars
 
-# columns of ReferenceLine._table, one row per segment of the internal chain
+# columns of ReferenceLine.segment_table, one row per segment of the internal chain
 _X0, _Y0, _TH0, _K, _LO, _HI, _S0, _C0, _SN0 = range(9)
 
 
@@ -92,7 +92,7 @@ def _arc_pose(
 def project_point(table: FloatArray, px: float, py: float) -> tuple[float, float]:
     """Frenet ``(s, d)`` (m) of the point ``(px, py)`` (m): the global closest point.
 
-    ``table`` is :attr:`ReferenceLine._table`, shape (m, 9). Ties and NaNs resolve like
+    ``table`` is :attr:`ReferenceLine.segment_table`, shape (m, 9). Ties and NaNs resolve like
     ``np.argmin`` (the first minimum; the first NaN distance if any).
     """
     m = table.shape[0]
@@ -264,6 +264,40 @@ class ReferenceLine:
     def __reduce__(self) -> tuple[type, tuple[tuple[Segment, ...], tuple[float, float, float]]]:
         return (ReferenceLine, (self.segments, self.start))
 
+    # The internal chain: a straight extension, the segments, a straight extension. These give
+    # the compiled kernels (prediction, planning, env) its arrays; they are the stored arrays,
+    # not copies, and must not be written to.
+    @property
+    def segment_table(self) -> FloatArray:
+        """Read-only table of the internal chain, one row per piece, shape (m, 9).
+
+        Columns ``x0, y0, th0, kappa, lo, hi, s0, cos th0, sin th0``: the piece's start pose,
+        curvature, clip range of the arc parameter (``-inf`` / ``inf`` on the extensions), start
+        arc length and the cosine and sine of its start heading; the ``table`` argument of
+        :func:`evaluate_point` and :func:`project_point`.
+        """
+        return self._table
+
+    @property
+    def segment_starts(self) -> FloatArray:
+        """Arc length at the start of each piece of the internal chain, shape (m,), m."""
+        return self._s0
+
+    @property
+    def segment_poses(self) -> FloatArray:
+        """Start pose ``[x, y, theta]`` of each piece of the internal chain, shape (m, 3)."""
+        return self._pose0
+
+    @property
+    def segment_curvatures(self) -> FloatArray:
+        """Curvature of each piece of the internal chain, shape (m,), 1/m."""
+        return self._kappa
+
+    @property
+    def segment_lengths(self) -> FloatArray:
+        """Length of each piece of the internal chain, shape (m,), m (the extensions included)."""
+        return self._len
+
     # ---------------------------------------------------------------- queries
     @property
     def length(self) -> float:
@@ -332,10 +366,21 @@ class ReferenceLine:
         if pts.ndim == 1:
             s, d = project_point(self._table, float(pts[0]), float(pts[1]))
             return np.array(s), np.array(d)
-        return self._project(pts[..., 0], pts[..., 1])
+        return self.project_xy(pts[..., 0], pts[..., 1])
 
-    def _project(self, px: FloatArray, py: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """:meth:`to_frenet` of the points ``(px, py)``, float arrays of one shape (...), m."""
+    def project_xy(self, px: FloatArray, py: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`to_frenet` of the points ``(px, py)`` given as separate coordinate arrays.
+
+        Parameters
+        ----------
+        px, py : ndarray of float, shape (...)
+            Coordinates, m, of one shape.
+
+        Returns
+        -------
+        s, d : ndarray, shape (...)
+            Arc length and signed lateral offset (positive left), m.
+        """
         shape = px.shape
         # fresh contiguous copies (also of read-only / broadcast views, which numba warns about)
         s, d = _project_points(
