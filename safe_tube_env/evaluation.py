@@ -19,7 +19,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -54,6 +53,26 @@ def pooled_step_times(records: list[dict[str, Any]]) -> np.ndarray | None:
     if not records or any("step_ms" not in r for r in records):
         return None
     return np.asarray([t for r in records for t in r["step_ms"]], dtype=float)
+
+
+def loop_time_cells(records: list[dict[str, Any]]) -> str:
+    """Three Markdown cells: median, p99 and max of the records' pooled per-step loop times, ms.
+
+    Parameters
+    ----------
+    records : list of dict
+        Episode records (:func:`run_episode`).
+
+    Returns
+    -------
+    str
+        ``"<median> | <p99> | <max>"`` to two decimals, or ``"- | - | -"`` when the times cannot
+        be pooled (:func:`pooled_step_times`) or there are none.
+    """
+    pooled = pooled_step_times(records)
+    if pooled is not None and pooled.size:
+        return f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | {pooled.max():.2f}"
+    return "- | - | -"
 
 
 def sources_cell(records: list[dict[str, Any]], current: str) -> str:
@@ -93,16 +112,13 @@ def _key(r: dict[str, Any]) -> tuple[str, str, str, int, int | None]:
 
 
 def load_records(path: Path) -> list[dict[str, Any]]:
-    """Episodes already in the JSONL file (a truncated last line is skipped)."""
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
+    """Episodes already in the JSONL file (a truncated last line is skipped).
+
+    :func:`safe_tube_env.executors.load_jsonl` on the episodes file.
+    """
+    from safe_tube_env.executors import load_jsonl
+
+    return load_jsonl(path)
 
 
 def run_jobs(
@@ -192,14 +208,7 @@ def summarize(records: list[dict[str, Any]], current: str | None = None) -> str:
                     ended = f"{sum(bool(r['ended_stalled']) for r in live)}/{len(live)}"
                 else:
                     standstill = stalled = ended = "-"
-                pooled = pooled_step_times(g)
-                if pooled is not None and pooled.size:
-                    loop = (
-                        f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
-                        f"{pooled.max():.2f}"
-                    )
-                else:
-                    loop = "- | - | -"
+                loop = loop_time_cells(g)
                 lines.append(
                     f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
                     f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
@@ -395,14 +404,7 @@ def layer_table(records: list[dict[str, Any]]) -> str:
             cont = sum(r.get("continuation_steps", 0) for r in g)
             cov = [r["coverage"] for r in g if r["coverage"] is not None]
             w_out = sum(r.get("w_outside_steps", 0) for r in g)
-            pooled = pooled_step_times(g)
-            if pooled is not None and pooled.size:
-                loop = (
-                    f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
-                    f"{pooled.max():.2f}"
-                )
-            else:
-                loop = "- | - | -"
+            loop = loop_time_cells(g)
             lines.append(
                 f"| {noise} | {ctrl} | {n} | {col} [{c_lo:.3f}, {c_hi:.3f}] | "
                 f"{off} [{o_lo:.3f}, {o_hi:.3f}] | {100 * inf / steps:.2f} | "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 from stable_baselines3 import PPO, SAC
@@ -49,6 +49,31 @@ def _merge(defaults: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any
     return kwargs
 
 
+_Algo = TypeVar("_Algo", PPO, SAC)
+
+
+def _mlp_algorithm(
+    cls: type[_Algo],
+    defaults: dict[str, Any],
+    env: VecEnv | gym.Env[Any, Any],
+    seed: int | None,
+    tensorboard_log: str | None,
+    verbose: int,
+    device: str,
+    overrides: dict[str, Any],
+) -> _Algo:
+    """``cls`` with an MLP policy, ``defaults`` updated by ``overrides`` (:func:`make_ppo`)."""
+    return cls(
+        "MlpPolicy",
+        env,
+        seed=seed,
+        tensorboard_log=tensorboard_log,
+        verbose=verbose,
+        device=device,
+        **_merge(defaults, overrides),
+    )
+
+
 def make_ppo(
     env: VecEnv | gym.Env[Any, Any],
     *,
@@ -79,15 +104,7 @@ def make_ppo(
     -------
     stable_baselines3.PPO
     """
-    return PPO(
-        "MlpPolicy",
-        env,
-        seed=seed,
-        tensorboard_log=tensorboard_log,
-        verbose=verbose,
-        device=device,
-        **_merge(PPO_DEFAULTS, overrides),
-    )
+    return _mlp_algorithm(PPO, PPO_DEFAULTS, env, seed, tensorboard_log, verbose, device, overrides)
 
 
 def make_sac(
@@ -105,12 +122,4 @@ def make_sac(
     -------
     stable_baselines3.SAC
     """
-    return SAC(
-        "MlpPolicy",
-        env,
-        seed=seed,
-        tensorboard_log=tensorboard_log,
-        verbose=verbose,
-        device=device,
-        **_merge(SAC_DEFAULTS, overrides),
-    )
+    return _mlp_algorithm(SAC, SAC_DEFAULTS, env, seed, tensorboard_log, verbose, device, overrides)
