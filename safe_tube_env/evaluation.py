@@ -19,8 +19,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import functools
-import json
 import math
 import os
 import sys
@@ -35,52 +33,15 @@ import numpy as np
 if TYPE_CHECKING:
     from safe_tube_env.executors import BackendConfig
 
-SCENARIOS = ("overtake", "intersection", "curve")
-CONTROLLERS = (
-    "nominal",
-    "tube",
-    "tube-oracle",
-    "paper-nominal",
-    "paper-tube",
-    "planner-oracle",
+from safe_tube_env.evaluation_episode import CONTROLLERS, DEFAULT_MAX_STEPS, run_episode
+from safe_tube_env.evaluation_oracles import (  # noqa: F401  (re-exported)
+    PlannerOracle,
+    oracle_heading_frame_table,
 )
-"""Benchmark rows: the full stack (``nominal``, ``tube``, ``tube-oracle``: with the backup
-layer); the paper's pipeline alone (``paper-*``: prediction, Frenet plan, IRIS, GP W and the
-nominal or tube MPC, without the backup check and its continuation rules); and
-``planner-oracle``, the upper bound of the task metrics: the same Frenet planner fed the true
-ego and traffic states (no perception error), no shield (no backup check, no IRIS, no tube),
-its plan tracked by the nominal MPC on the true state (EVALUATION ONLY)."""
-DEFAULT_MAX_STEPS = 0  # steps per episode (0.05 s each); 0: the scenario's own duration
+from safe_tube_env.provenance import code_fingerprint, provenance
+
+SCENARIOS = ("overtake", "intersection", "curve")
 NOISES = ("paper", "strong", "extreme")
-
-
-# ----------------------------------------------------------------------------- provenance
-@functools.lru_cache(maxsize=1)
-def code_fingerprint() -> str:
-    """SHA-256 (first 12 hex digits) of the package's Python sources, to tie results to code.
-
-    Computed once per process (at the first call, normally right after import), so that
-    records of a long run carry the sources the process runs even if files are edited
-    meanwhile.
-    """
-    import hashlib
-
-    import safe_tube_env
-
-    root = Path(safe_tube_env.__file__).parent
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:12]
-
-
-def provenance() -> str:
-    """``"sources <fingerprint>, measured <UTC date and time>"``: the line results files carry."""
-    import datetime
-
-    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return f"sources `{code_fingerprint()}`, measured {now}"
 
 
 def pooled_step_times(records: list[dict[str, Any]]) -> np.ndarray | None:
@@ -92,6 +53,26 @@ def pooled_step_times(records: list[dict[str, Any]]) -> np.ndarray | None:
     if not records or any("step_ms" not in r for r in records):
         return None
     return np.asarray([t for r in records for t in r["step_ms"]], dtype=float)
+
+
+def loop_time_cells(records: list[dict[str, Any]]) -> str:
+    """Three Markdown cells: median, p99 and max of the records' pooled per-step loop times, ms.
+
+    Parameters
+    ----------
+    records : list of dict
+        Episode records (:func:`run_episode`).
+
+    Returns
+    -------
+    str
+        ``"<median> | <p99> | <max>"`` to two decimals, or ``"- | - | -"`` when the times cannot
+        be pooled (:func:`pooled_step_times`) or there are none.
+    """
+    pooled = pooled_step_times(records)
+    if pooled is not None and pooled.size:
+        return f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | {pooled.max():.2f}"
+    return "- | - | -"
 
 
 def sources_cell(records: list[dict[str, Any]], current: str) -> str:
@@ -113,363 +94,6 @@ def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-# ----------------------------------------------------------------------------- one episode
-def oracle_heading_frame_table(
-    env: Any, v_max: float | None = None, v_step: float = 2.5, frame_tilt: float = 0.25
-) -> tuple[tuple[float, ...], ...]:
-    """EVALUATION ONLY: the true bound of the perceived residual, heading frame, speed-banded.
-
-    Same decomposition as :func:`safe_tube_env.envs.safe_tube_env.oracle_residual_bound` (plant
-    mismatch, perception-error sensitivity and the change of the error), but the position part
-    ``R(theta) D`` is expressed in the frame of the MPC's reference heading, which lies within
-    ``frame_tilt`` rad of the perceived heading ``theta + n_theta``: the longitudinal and
-    lateral halfwidths are the maxima of ``|R(phi - n_theta) D|`` componentwise over
-    ``phi in [-frame_tilt, frame_tilt]`` (the rotation of ``D`` by ``-n_theta`` is exact, the
-    tilt is sampled on 9 angles and the maxima inflated by 2 %). Row ``j`` bounds the residual
-    for true speeds in the band ``[v_hi_{j-1}, v_hi_j]`` (``v_hi_{-1} = 0``). The speed residual
-    of transitions whose nominal prediction stops at ``v = 0`` (braking while standing) is left
-    out: the filter does not learn from them either (a standing car's perceived speed is its
-    perception error, not a disturbance of the motion).
-
-    Returns
-    -------
-    tuple of rows ``(v_hi, h_lon, h_lat, h_v, h_theta)`` (m/s, m, m, m/s, rad per step)
-    """
-    from safe_tube_env.envs.safe_tube_env import oracle_grid, oracle_models
-
-    base = env.unwrapped
-    noise, config = base.oracle_noise(), base.config
-    dt = config.dt
-    model, plant, _, change = oracle_models(noise, config)
-    vm = float(base.reference_speed + 3.0 if v_max is None else v_max)
-    NV, NTH, u_nom, u_true = oracle_grid(noise, config, n_accel=13, n_steer=15, n_heading=5)
-    zeros = np.zeros_like(NV)
-    tilts = np.linspace(-frame_tilt, frame_tilt, 9)
-    rows = []
-    worst = np.zeros(4)
-    v_edges = np.arange(v_step, vm + v_step, v_step)
-    v_lo = 0.0
-    for v_hi in v_edges:
-        worst = np.zeros(4)
-        for v in np.linspace(v_lo, v_hi, 9):
-            x_true = np.stack((zeros, zeros, np.full_like(NV, v), zeros), axis=-1)
-            x_perc = np.stack((zeros, zeros, v + NV, NTH), axis=-1)
-            xp = plant.step(x_true, u_true, dt)
-            f = model.step(x_perc, u_nom, dt)
-            D = xp[:, :2] - f[:, :2]  # true-frame (heading 0) position residual
-            for phi in tilts:
-                ang = -(NTH + phi)  # into the frame of heading n_theta + phi
-                c, s = np.cos(ang), np.sin(ang)
-                lon = np.abs(c * D[:, 0] - s * D[:, 1])
-                lat = np.abs(s * D[:, 0] + c * D[:, 1])
-                worst[0] = max(worst[0], float(lon.max()))
-                worst[1] = max(worst[1], float(lat.max()))
-            # transitions whose nominal prediction is clamped at standstill (braking while
-            # stopped) are not learned from and not bounded: see SafetyFilter (standstill)
-            moving = (v + NV >= 0.5) & (f[:, 2] > 0.0)
-            dv = np.abs(xp[moving, 2] - f[moving, 2] + NV[moving])
-            worst[2] = max(worst[2], float(dv.max(initial=0.0)))
-            worst[3] = max(worst[3], float(np.abs(xp[:, 3] - f[:, 3] + NTH).max()))
-        h = 1.02 * worst + change + 1e-12
-        rows.append((float(v_hi), *(float(q) for q in h)))
-        v_lo = float(v_hi)
-    return tuple(rows)
-
-
-def _target_xy(base: Any) -> np.ndarray | None:
-    """EVALUATION ONLY: the true position of the scenario's target car (None if there is none)."""
-    traffic = base._traffic  # evaluation reads the simulator's truth
-    idx = [i for i, c in enumerate(traffic.cars) if c.spec.is_target]
-    if not idx:
-        return None
-    return np.asarray(traffic.states()[idx[0], :2], dtype=float)
-
-
-class _PlannerOracle:
-    """EVALUATION ONLY: the ``planner-oracle`` controller (see :data:`CONTROLLERS`).
-
-    The full-stack filter with the nominal MPC, the backup check off and a zero sensor
-    accuracy, fed a perception built from the simulator's true ego and traffic states (the cars
-    within the sensor range, as the env perceives them). SB3-style ``predict`` like the agents.
-    """
-
-    robust = False
-
-    def __init__(self, env: Any) -> None:
-        from safe_tube_env.shield import SafetyFilter
-        from safe_tube_env.wrappers import ShieldConfig
-
-        base = env.unwrapped
-        self.env = env
-        self.action_scale = base.action_scale
-        cfg = ShieldConfig(robust=False, backup_check=False, sensor_accuracy=(0.0,) * 4)
-        self.filter = SafetyFilter(
-            cfg,
-            dt=float(base.dt),
-            wheelbase=float(base.config.wheelbase),
-            u_low=self.action_scale.low,
-            u_high=self.action_scale.high,
-        )
-        self.last_result: Any = None
-
-    def _true_perception(self) -> Any:
-        from dataclasses import replace
-
-        from safe_tube_env.perception import PerceivedObstacle
-
-        base = self.env.unwrapped
-        p = base.perception
-        traffic = base._traffic
-        x = np.asarray(base._x, dtype=float)
-        states = traffic.states()
-        sizes = traffic.sizes()
-        seen = np.flatnonzero(
-            np.hypot(states[:, 0] - x[0], states[:, 1] - x[1]) <= base.config.sensor_range
-        )
-        obstacles = tuple(
-            PerceivedObstacle(
-                state=states[i].copy(),
-                length=float(sizes[i, 0]),
-                width=float(sizes[i, 1]),
-                lane=traffic.lane_of(int(i)),
-            )
-            for i in seen
-        )
-        return replace(p, ego=x.copy(), obstacles=obstacles)
-
-    def predict(self, observation: Any, **_: Any) -> tuple[np.ndarray, None]:
-        """The normalized action of the plan-tracking nominal MPC on the true state."""
-        p = self._true_perception()
-        if p.time <= 0.0:
-            self.filter.reset()
-        res = self.filter.project(p, None)
-        self.last_result = res
-        return self.action_scale.to_normalized(res.u).astype(np.float32), None
-
-
-def run_episode(job: dict[str, Any]) -> dict[str, Any]:
-    """Run one episode and return its record (JSON-serializable).
-
-    ``job`` holds ``scenario``, ``noise``, ``controller`` and ``seed``, optionally ``max_steps``,
-    ``trajectory`` and ``gp``: a :class:`~safe_tube_env.learning.GPConfig` for the shield's
-    disturbance GP of the ``tube`` and ``paper-tube`` controllers (default: ``ShieldConfig``'s);
-    the record then carries ``gp``, the fields that differ from the default's.
-    """
-    import gymnasium as gym
-
-    import safe_tube_env  # noqa: F401  (registers the envs)
-    from safe_tube_env.agents import NominalMPCAgent, TubeMPCAgent
-    from safe_tube_env.control.mpc import error_in_tube
-    from safe_tube_env.dynamics import KinematicBicycle
-    from safe_tube_env.shield import PAPER_PIPELINE, replace_config
-    from safe_tube_env.wrappers import ShieldConfig
-
-    scenario, noise, controller, seed = (
-        job["scenario"],
-        job["noise"],
-        job["controller"],
-        job["seed"],
-    )
-    record_traj = bool(job.get("trajectory", False))
-    env = gym.make("SafeTube-v0", scenario=scenario, noise=noise)
-    base: Any = env.unwrapped
-    obs, info = env.reset(seed=seed)
-    gp_cfg = job.get("gp")
-    gp_kw: dict[str, Any] = {} if gp_cfg is None else {"gp": gp_cfg}
-    if gp_cfg is not None and controller not in ("tube", "paper-tube"):
-        raise ValueError(f"job['gp'] is for the tube and paper-tube controllers, not {controller}")
-    if controller == "nominal":
-        agent: Any = NominalMPCAgent(env)
-    elif controller == "tube":
-        agent = TubeMPCAgent(env, ShieldConfig(**gp_kw))
-    elif controller == "tube-oracle":
-        agent = TubeMPCAgent(env, ShieldConfig(oracle_W=oracle_heading_frame_table(env)))
-    elif controller in ("paper-nominal", "paper-tube"):
-        cls = TubeMPCAgent if controller == "paper-tube" else NominalMPCAgent
-        agent = cls(env, replace_config(PAPER_PIPELINE, **gp_kw))
-    elif controller == "planner-oracle":
-        agent = _PlannerOracle(env)
-    else:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
-    model = KinematicBicycle(float(base.config.wheelbase))
-    t0 = time.perf_counter()
-    n_steps = 0
-    collision = offroad = False
-    min_gap = float("inf")
-    speeds: list[float] = []
-    fallback = infeasible = continued = 0
-    contained = checked = 0
-    covered = cov_checked = 0
-    timings: dict[str, list[float]] = {}
-    pass_time: float | None = None
-    from safe_tube_env.liveness import CRAWL_SPEED, road_ahead_clear, stall_runs
-
-    live_t: list[float] = []
-    live_v: list[float] = []
-    live_clear: list[bool] = []
-    traj: dict[str, list[Any]] = {
-        k: [] for k in ("t", "perceived", "true", "target", "dist_true", "dist_perceived", "v")
-    }
-    traj["iris"] = []
-    for k in ("status", "reason", "d_true", "d_perceived", "w_covered", "nearest_car"):
-        traj[k] = []
-    prev = None  # (result, perceived x, applied u)
-    ref = info["perception"].road.reference
-    max_steps = int(job.get("max_steps", DEFAULT_MAX_STEPS))
-    n_budget = max_steps
-    if n_budget <= 0:  # the scenario's own duration (the env truncates there)
-        n_budget = math.ceil(base.spec_scenario.max_time / base.dt - 1e-9)
-    for _ in range(n_budget):
-        x_now = np.asarray(info["perception"].ego, dtype=float)
-        step_covered: bool | None = None  # the last step's residual inside its W
-        if prev is not None:
-            res_p, x_p, u_p = prev
-            sol = res_p.mpc
-            if (
-                agent.robust
-                and sol is not None
-                and res_p.status == "ok"
-                and res_p.x_ref is not None
-            ):
-                checked += 1
-                contained += error_in_tube(x_now, sol.xbar[1], sol.Z_local, res_p.x_ref[1, 3])
-            pred = model.step(x_p, u_p, base.dt)
-            moving = x_p[2] >= 0.5 and pred[2] > 0.0  # the filter's learning rule (crawling out)
-            if agent.robust and res_p.W is not None and res_p.x_ref is not None and moving:
-                r = x_now - pred
-                r[3] = (r[3] + np.pi) % (2 * np.pi) - np.pi
-                th = float(res_p.x_ref[0, 3])
-                c, s = np.cos(th), np.sin(th)
-                r_loc = np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1], r[2], r[3]])
-                cov_checked += 1
-                inside = bool(np.all((r_loc >= res_p.W.lo - 1e-12) & (r_loc <= res_p.W.hi + 1e-12)))
-                covered += inside
-                step_covered = inside
-        action, _ = agent.predict(obs)
-        res = agent.last_result
-        prev = (res, x_now, np.asarray(res.u, dtype=float).copy())
-        for key, val in res.timings.items():
-            timings.setdefault(key, []).append(float(val))
-        fallback += res.status == "fallback"
-        infeasible += res.status == "infeasible"
-        continued += "continuation of the previous plan" in res.reason
-        obs, _, term, trunc, info = env.step(action)
-        n_steps += 1
-        xt = info["true_state"]
-        speeds.append(float(xt[2]))
-        min_gap = min(min_gap, float(info["min_gap"]))
-        collision |= bool(info["collision"])
-        offroad |= bool(info["offroad"])
-        tgt = _target_xy(base)
-        traffic = base._traffic  # evaluation reads the simulator's truth
-        live_t.append(float(info["time"]))
-        live_v.append(float(xt[2]))
-        live_clear.append(
-            float(xt[2]) >= CRAWL_SPEED  # only a crawling car's road needs the test
-            or road_ahead_clear(
-                xt,
-                float(base.config.ego_length),
-                float(base.config.ego_width),
-                traffic.states(),
-                traffic.sizes(),
-                ref,
-            )
-        )
-        if tgt is not None and pass_time is None:
-            s_ego, _ = ref.to_frenet(np.asarray(xt[:2]))
-            s_tgt, _ = ref.to_frenet(tgt)
-            if float(s_ego) > float(s_tgt) + base.config.ego_length:
-                pass_time = float(info["time"])
-        if record_traj:
-            p = info["perception"]
-            traj["t"].append(float(info["time"]))
-            traj["perceived"].append([float(v) for v in p.ego[:2]])
-            traj["true"].append([float(v) for v in xt[:2]])
-            traj["v"].append(float(xt[2]))
-            traj["target"].append(None if tgt is None else [float(v) for v in tgt])
-            traj["dist_true"].append(float(info["target_distance"]))
-            dp = float("inf")
-            if tgt is not None and p.obstacles:
-                dists = [float(np.hypot(*(o.state[:2] - p.ego[:2]))) for o in p.obstacles]
-                dp = min(dists, key=lambda d: abs(d - float(info["target_distance"])))
-            traj["dist_perceived"].append(dp)
-            if n_steps % 20 == 1 and res.iris_A.size:
-                from safe_tube_env.geometry import HPolytope
-
-                try:
-                    verts = HPolytope(res.iris_A, res.iris_b).vertices()
-                    traj["iris"].append(verts.tolist())
-                except ValueError:
-                    pass
-            traj["status"].append(res.status)
-            traj["reason"].append(res.reason)
-            traj["d_true"].append(float(ref.to_frenet(np.asarray(xt[:2]))[1]))
-            traj["d_perceived"].append(float(ref.to_frenet(np.asarray(p.ego[:2]))[1]))
-            traj["w_covered"].append(step_covered)
-            others = traffic.states()
-            if len(others):
-                dist = np.hypot(others[:, 0] - xt[0], others[:, 1] - xt[1])
-                j = int(np.argmin(dist))
-                traj["nearest_car"].append([float(dist[j]), float(others[j, 2])])
-            else:
-                traj["nearest_car"].append(None)
-        if term or trunc:
-            break
-    wall = time.perf_counter() - t0
-    env.close()
-    runs = stall_runs(live_t, live_v, live_clear, float(base.dt))
-    slow_clear = [v < CRAWL_SPEED and c for v, c in zip(live_v, live_clear, strict=True)]
-    duration = float(live_t[-1]) if live_t else 0.0
-    rec: dict[str, Any] = {
-        "scenario": scenario,
-        "noise": noise,
-        "controller": controller,
-        "seed": seed,
-        "max_steps": max_steps,
-        "steps": n_steps,
-        "collision": collision,
-        "offroad": offroad,
-        "min_gap": min_gap,
-        "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
-        "pass_time": pass_time,
-        "passed": pass_time is not None,
-        "duration_s": duration,
-        "clear_standstill_s": float(base.dt) * sum(slow_clear),
-        "stall_runs": [[a, b] for a, b in runs],
-        "ended_stalled": bool(runs) and runs[-1][1] >= duration - 1e-6,
-        "fallback_steps": fallback,
-        "infeasible_steps": infeasible,
-        "continuation_steps": continued,
-        "w_outside_steps": cov_checked - covered,
-        "containment": contained / checked if checked else None,
-        "coverage": covered / cov_checked if cov_checked else None,
-        "timing_ms": {k: 1e3 * float(np.median(v)) for k, v in timings.items()},
-        "timing_p99_ms": 1e3 * float(np.percentile(timings.get("total", [0.0]), 99)),
-        "step_ms": [round(1e3 * t, 4) for t in timings.get("total", [])],  # pooled stats
-        "wall_s": wall,
-        "code": code_fingerprint(),
-    }
-    if gp_cfg is not None:
-        rec["gp"] = _gp_changes(gp_cfg)
-    if record_traj:
-        rec["trajectory"] = traj
-    return rec
-
-
-def _gp_changes(gp: Any) -> dict[str, Any]:
-    """The fields of a GPConfig that differ from the shield's default, JSON-serializable."""
-    import dataclasses
-
-    from safe_tube_env.shield.config import SHIELD_GP
-
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(gp):
-        val = getattr(gp, f.name)
-        if val != getattr(SHIELD_GP, f.name):
-            out[f.name] = list(val) if isinstance(val, tuple) else val
-    return out
-
-
 # ----------------------------------------------------------------------------- running
 def _key(r: dict[str, Any]) -> tuple[str, str, str, int, int | None]:
     """What makes two episodes the same: scenario, noise, controller, seed and step budget.
@@ -488,16 +112,13 @@ def _key(r: dict[str, Any]) -> tuple[str, str, str, int, int | None]:
 
 
 def load_records(path: Path) -> list[dict[str, Any]]:
-    """Episodes already in the JSONL file (a truncated last line is skipped)."""
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
+    """Episodes already in the JSONL file (a truncated last line is skipped).
+
+    :func:`safe_tube_env.executors.load_jsonl` on the episodes file.
+    """
+    from safe_tube_env.executors import load_jsonl
+
+    return load_jsonl(path)
 
 
 def run_jobs(
@@ -587,14 +208,7 @@ def summarize(records: list[dict[str, Any]], current: str | None = None) -> str:
                     ended = f"{sum(bool(r['ended_stalled']) for r in live)}/{len(live)}"
                 else:
                     standstill = stalled = ended = "-"
-                pooled = pooled_step_times(g)
-                if pooled is not None and pooled.size:
-                    loop = (
-                        f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
-                        f"{pooled.max():.2f}"
-                    )
-                else:
-                    loop = "- | - | -"
+                loop = loop_time_cells(g)
                 lines.append(
                     f"| {noise} | {ctrl} | {n} | {k} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {off} | "
                     f"{np.mean(gaps):.2f} | {np.min(gaps):.2f} | "
@@ -790,14 +404,7 @@ def layer_table(records: list[dict[str, Any]]) -> str:
             cont = sum(r.get("continuation_steps", 0) for r in g)
             cov = [r["coverage"] for r in g if r["coverage"] is not None]
             w_out = sum(r.get("w_outside_steps", 0) for r in g)
-            pooled = pooled_step_times(g)
-            if pooled is not None and pooled.size:
-                loop = (
-                    f"{np.median(pooled):.2f} | {np.percentile(pooled, 99):.2f} | "
-                    f"{pooled.max():.2f}"
-                )
-            else:
-                loop = "- | - | -"
+            loop = loop_time_cells(g)
             lines.append(
                 f"| {noise} | {ctrl} | {n} | {col} [{c_lo:.3f}, {c_hi:.3f}] | "
                 f"{off} [{o_lo:.3f}, {o_hi:.3f}] | {100 * inf / steps:.2f} | "
