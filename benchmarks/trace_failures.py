@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,15 @@ def features(rec: dict[str, Any], dt: float = 0.05) -> dict[str, Any]:
     elif kind == "off-road":
         hit = "the left edge" if tr["d_true"][-1] > 0 else "the right edge"
     outside = sum(1 for c in tr["w_covered"][k0:] if c is False)
+    # perception error beyond the sensor bound the shield assumed (per component)
+    bound = tr.get("sensor_accuracy") or []
+    errors = tr.get("ego_error", [])[k0:]
+    beyond = 0
+    worst = [0.0, 0.0, 0.0, 0.0]
+    for e in errors:
+        worst = [max(w, abs(x)) for w, x in zip(worst, e, strict=True)]
+        if bound and any(abs(x) > b + 1e-12 for x, b in zip(e, bound, strict=True)):
+            beyond += 1
     return {
         "kind": kind,
         "time": float(tr["t"][-1]) if n else 0.0,
@@ -76,6 +86,9 @@ def features(rec: dict[str, Any], dt: float = 0.05) -> dict[str, Any]:
         "infeasible_run": _last_run(tr["status"], "infeasible"),
         "d_error": float(tr["d_perceived"][-1] - tr["d_true"][-1]) if n else 0.0,
         "w_outside": outside,
+        "beyond_sensor": beyond,
+        "worst_error": worst,
+        "sensor_bound": list(bound),
         "speed": float(tr["v"][-1]) if n else 0.0,
         "reasons": sorted(reasons, key=lambda r: -reasons[r])[:3],
     }
@@ -84,6 +97,9 @@ def features(rec: dict[str, Any], dt: float = 0.05) -> dict[str, Any]:
 def cause(controller: str, f: dict[str, Any]) -> str:
     """The cause read off the features ``f`` of a failure of ``controller``.
 
+    * the ego's perception error beyond the sensor bound the shield assumed
+      (``ShieldConfig.sensor_accuracy``) on a step of the window: the premise of every
+      certificate (the perceived state within that bound of the truth) failed;
     * a run of at least 5 ``infeasible`` steps into the failure: the QP lost feasibility and
       the fallback input (the shifted previous nominal input plus ``K(x - xbar)``) does not
       keep the car in the set;
@@ -96,6 +112,17 @@ def cause(controller: str, f: dict[str, Any]) -> str:
     """
     if f["kind"] == "none":
         return "did not recur on these sources"
+    if f.get("beyond_sensor", 0) > 0:
+        names = ("x", "y", "speed", "heading")
+        over = [
+            f"{n} {w:.2f} > {b:g}"
+            for n, w, b in zip(names, f["worst_error"], f["sensor_bound"], strict=True)
+            if w > b
+        ]
+        return (
+            f"perception error beyond the shield's sensor bound on {f['beyond_sensor']} of the "
+            f"last {WINDOW_S:g} s of steps ({', '.join(over)})"
+        )
     if f["infeasible_run"] >= 5:
         run = f["infeasible_run"]
         return f"QP infeasible for the last {run} steps; the fallback input left the set"
@@ -161,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     summary: dict[tuple[str, str], int] = {}
     for r, _, c in rows:
-        key = (r["controller"], c.split(":")[0].split(" for ")[0])
+        key = (r["controller"], re.split(r":| for | on the | on \d", c)[0])
         summary[key] = summary.get(key, 0) + 1
     lines += ["", "| controller | cause | episodes |", "|---|---|---:|"]
     lines += [f"| {k[0]} | {k[1]} | {v} |" for k, v in sorted(summary.items())]

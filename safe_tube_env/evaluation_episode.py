@@ -102,7 +102,7 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
         k: [] for k in ("t", "perceived", "true", "target", "dist_true", "dist_perceived", "v")
     }
     traj["iris"] = []
-    for k in ("status", "reason", "d_true", "d_perceived", "w_covered", "nearest_car"):
+    for k in ("status", "reason", "d_true", "d_perceived", "w_covered", "nearest_car", "ego_error"):
         traj[k] = []
     prev = None  # (result, perceived x, applied u)
     ref = info["perception"].road.reference
@@ -197,6 +197,9 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
             traj["d_true"].append(float(ref.to_frenet(np.asarray(xt[:2]))[1]))
             traj["d_perceived"].append(float(ref.to_frenet(np.asarray(p.ego[:2]))[1]))
             traj["w_covered"].append(step_covered)
+            err = np.asarray(p.ego, dtype=float) - np.asarray(xt, dtype=float)
+            err[3] = float(np.angle(np.exp(1j * err[3])))
+            traj["ego_error"].append([float(e) for e in err])
             others = traffic.states()
             if len(others):
                 dist = np.hypot(others[:, 0] - xt[0], others[:, 1] - xt[1])
@@ -243,6 +246,9 @@ def run_episode(job: dict[str, Any]) -> dict[str, Any]:
     if gp_cfg is not None:
         rec["gp"] = _gp_changes(gp_cfg)
     if record_traj:
+        shield = getattr(agent, "filter", None)
+        acc = getattr(getattr(shield, "config", None), "sensor_accuracy", None)
+        traj["sensor_accuracy"] = [] if acc is None else [float(a) for a in acc]
         rec["trajectory"] = traj
     return rec
 

@@ -245,3 +245,45 @@ def test_provenance_line_names_the_date_command_and_sources() -> None:
         rf"sources `{code_fingerprint()}`\.",
         line,
     )
+
+
+def _failed_record(errors: list[list[float]], statuses: list[str]) -> dict[str, object]:
+    n = len(statuses)
+    return {
+        "controller": "tube",
+        "collision": True,
+        "offroad": False,
+        "trajectory": {
+            "t": [0.05 * (k + 1) for k in range(n)],
+            "status": statuses,
+            "reason": [""] * n,
+            "nearest_car": [[1.0, 0.0]] * n,
+            "d_true": [0.0] * n,
+            "d_perceived": [0.0] * n,
+            "w_covered": [True] * n,
+            "v": [10.0] * n,
+            "ego_error": errors,
+            "sensor_accuracy": [0.2, 0.2, 0.2, 0.1],
+        },
+    }
+
+
+def test_trace_names_a_perception_error_beyond_the_sensor_bound() -> None:
+    tf = _load("trace_failures")
+    inside = [[0.1, -0.1, 0.05, 0.09]] * 40
+    rec = _failed_record(inside, ["ok"] * 30 + ["infeasible"] * 10)
+    f = tf.features(rec)
+    assert f["beyond_sensor"] == 0
+    assert tf.cause("tube", f).startswith("QP infeasible for the last 10 steps")
+    # 3 steps of the last 2 s with the heading off by 0.165 rad (bound 0.1)
+    beyond = inside[:30] + [[0.1, 0.0, 0.0, -0.165]] * 3 + inside[:7]
+    f = tf.features(_failed_record(beyond, ["ok"] * 30 + ["infeasible"] * 10))
+    assert f["beyond_sensor"] == 3
+    assert f["worst_error"][3] == pytest.approx(0.165)
+    text = tf.cause("tube", f)
+    assert text.startswith("perception error beyond the shield's sensor bound on 3 ")
+    assert "heading 0.17 > 0.1" in text and "x " not in text
+    # outside the 2 s window it does not count
+    early = [[0.0, 0.0, 0.0, 0.3]] * 5 + inside[:35]
+    f = tf.features(_failed_record(early + inside[:5], ["ok"] * 45))
+    assert f["beyond_sensor"] == 0
