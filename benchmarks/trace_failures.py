@@ -87,6 +87,7 @@ def features(rec: dict[str, Any], dt: float = 0.05) -> dict[str, Any]:
         "d_error": float(tr["d_perceived"][-1] - tr["d_true"][-1]) if n else 0.0,
         "w_outside": outside,
         "beyond_sensor": beyond,
+        "window_steps": len(errors),
         "worst_error": worst,
         "sensor_bound": list(bound),
         "speed": float(tr["v"][-1]) if n else 0.0,
@@ -121,7 +122,7 @@ def cause(controller: str, f: dict[str, Any]) -> str:
         ]
         return (
             f"perception error beyond the shield's sensor bound on {f['beyond_sensor']} of the "
-            f"last {WINDOW_S:g} s of steps ({', '.join(over)})"
+            f"{f['window_steps']} steps of the last {WINDOW_S:g} s ({', '.join(over)})"
         )
     if f["infeasible_run"] >= 5:
         run = f["infeasible_run"]

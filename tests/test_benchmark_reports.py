@@ -281,7 +281,7 @@ def test_trace_names_a_perception_error_beyond_the_sensor_bound() -> None:
     assert f["beyond_sensor"] == 3
     assert f["worst_error"][3] == pytest.approx(0.165)
     text = tf.cause("tube", f)
-    assert text.startswith("perception error beyond the shield's sensor bound on 3 ")
+    assert text.startswith("perception error beyond the shield's sensor bound on 3 of the 40 ")
     assert "heading 0.17 > 0.1" in text and "x " not in text
     # outside the 2 s window it does not count
     early = [[0.0, 0.0, 0.0, 0.3]] * 5 + inside[:35]
