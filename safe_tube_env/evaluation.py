@@ -370,10 +370,6 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 def layer_table(records: list[dict[str, Any]]) -> str:
     """What each layer buys: one row per noise x controller over all scenarios (Markdown).
 
@@ -413,3 +409,7 @@ def layer_table(records: list[dict[str, Any]]) -> str:
                 f"{(f'{100 * np.mean(cov):.2f}' if cov else '-')} | {w_out} | {loop} |"
             )
     return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
