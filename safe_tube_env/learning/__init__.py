@@ -1,6 +1,7 @@
 """Online learning of the ego disturbance bound (GP regression of transition residuals).
 
 Modules: :mod:`~safe_tube_env.learning.config` (configuration and result types),
+:mod:`~safe_tube_env.learning.features` (GP input features and argument checks),
 :mod:`~safe_tube_env.learning.cholesky` (window Cholesky updates),
 :mod:`~safe_tube_env.learning.likelihood` (likelihood and hyper-parameter fit),
 :mod:`~safe_tube_env.learning.calibration` (conformal calibration) and

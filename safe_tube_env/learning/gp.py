@@ -27,13 +27,9 @@ disturbance set.  This module implements that learner with bounded per-step cost
 
 Input features
 --------------
-The inputs are selected components of the state ``x = [p_x, p_y, v, theta]`` (indices
-``GPConfig.feature_indices``, default ``(2, 3)`` i.e. ``[v, theta]``).  With
-``GPConfig.embed_angle`` (default) the heading is fed as ``(cos theta, sin theta)`` with a single
-length scale shared by both columns.  The squared-exponential kernel on the embedding equals
-``exp(-2 sin^2(dtheta / 2) / l_theta^2)``, MacKay's periodic kernel: ``theta`` and
-``theta + 2 pi`` are the same input and there is no discontinuity at ``±pi``.  Without the
-embedding the raw angle (rad) is used.
+The GP inputs are selected state components, the heading embedded as
+``(cos theta, sin theta)`` by default, and optionally components of the applied input; see
+:mod:`~safe_tube_env.learning.features`.
 
 Bound semantics
 ---------------
@@ -80,6 +76,7 @@ Conformal calibration (``calibration="conformal"``) remains available as a distr
 safeguard; on these rollouts its quantile rarely exceeds ``c`` and the box barely changes.
 
 Modules: the configuration and result types are in :mod:`~safe_tube_env.learning.config`, the
+GP input features and the argument checks in :mod:`~safe_tube_env.learning.features`, the
 Cholesky window kernels in :mod:`~safe_tube_env.learning.cholesky`, the likelihood and the
 stepped L-BFGS-B in :mod:`~safe_tube_env.learning.likelihood`, the conformal calibration in
 :mod:`~safe_tube_env.learning.calibration`; this module holds the learner
@@ -87,8 +84,6 @@ stepped L-BFGS-B in :mod:`~safe_tube_env.learning.likelihood`, the conformal cal
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import scipy.linalg
@@ -99,14 +94,18 @@ from numpy.typing import ArrayLike, NDArray
 from safe_tube_env.learning.calibration import conformal_width, store_score, track_width
 from safe_tube_env.learning.cholesky import append_point, predict_points, remove_first, solve_points
 from safe_tube_env.learning.config import (
-    INPUT_DIM,
     STATE_DIM,
-    STATE_NAMES,
-    THETA_INDEX,
     CoverageStats,
     DisturbanceBound,
     GPConfig,
     GPHyperparameters,
+)
+from safe_tube_env.learning.features import (
+    check_input,
+    check_state,
+    feature_columns,
+    gp_features,
+    gp_features_one,
 )
 from safe_tube_env.learning.likelihood import (
     STEPPABLE_LBFGSB,
@@ -163,20 +162,10 @@ class DisturbanceGP:
     def __init__(self, config: GPConfig | None = None) -> None:
         self._config = GPConfig() if config is None else config
         cfg = self._config
-        cols: list[tuple[int, ...]] = []
-        col = 0
-        for i in cfg.feature_indices:
-            if cfg.embed_angle and i == THETA_INDEX:
-                cols.append((col, col + 1))
-                col += 2
-            else:
-                cols.append((col,))
-                col += 1
-        for _ in cfg.input_features:
-            cols.append((col,))
-            col += 1
-        self._groups: tuple[tuple[int, ...], ...] = tuple(cols)
-        self._col_group = np.array([f for f, g in enumerate(cols) for _ in g], dtype=np.intp)
+        self._groups: tuple[tuple[int, ...], ...] = feature_columns(cfg)
+        self._col_group = np.array(
+            [f for f, g in enumerate(self._groups) for _ in g], dtype=np.intp
+        )
         cap = cfg.n_max + 1  # append first, then drop the oldest
         self._U = np.zeros((STATE_DIM, cap, cap))
         self._z = np.zeros((STATE_DIM, cap))
@@ -343,68 +332,7 @@ class DisturbanceGP:
         -------
         ndarray, shape (input_dim,) or (k, input_dim)
         """
-        xa = np.asarray(x, dtype=np.float64)
-        if xa.shape[-1:] != (STATE_DIM,) or xa.ndim > 2:
-            raise ValueError(f"states must have shape (4,) or (k, 4), got {xa.shape}")
-        parts = []
-        for i in self._config.feature_indices:
-            if self._config.embed_angle and i == THETA_INDEX:
-                parts.append(np.cos(xa[..., i]))
-                parts.append(np.sin(xa[..., i]))
-            else:
-                parts.append(xa[..., i])
-        if self._config.input_features:
-            if u is None:
-                raise ValueError("GPConfig.input_features is set: the input u is required")
-            ua = np.broadcast_to(np.asarray(u, dtype=np.float64), (*xa.shape[:-1], INPUT_DIM))
-            parts.extend(ua[..., i] for i in self._config.input_features)
-        return np.stack(parts, axis=-1)
-
-    def _features1(self, x: FloatArray, u: FloatArray | None = None) -> FloatArray:
-        out = np.empty(self._config.input_dim)
-        c = 0
-        for i in self._config.feature_indices:
-            if self._config.embed_angle and i == THETA_INDEX:
-                out[c] = math.cos(x[i])
-                out[c + 1] = math.sin(x[i])
-                c += 2
-            else:
-                out[c] = x[i]
-                c += 1
-        if self._config.input_features:
-            if u is None:
-                raise ValueError("GPConfig.input_features is set: the input u is required")
-            for i in self._config.input_features:
-                out[c] = u[i]
-                c += 1
-        return out
-
-    def _check_input(self, u: ArrayLike | None, batch: bool = False) -> FloatArray | None:
-        """The input(s) ``[a, delta]`` when the GP is conditioned on them (else ``None``)."""
-        if not self._config.input_features:
-            return None
-        if u is None:
-            raise ValueError("GPConfig.input_features is set: the input u is required")
-        ua = np.asarray(u, dtype=np.float64)
-        ok = ua.shape == (INPUT_DIM,) or (batch and ua.ndim == 2 and ua.shape[1] == INPUT_DIM)
-        if not ok or ua.size == 0:
-            want = "(2,) or (k, 2)" if batch else "(2,)"
-            raise ValueError(f"u must have shape {want}, got {ua.shape}")
-        if not np.all(np.isfinite(ua)):
-            raise ValueError(f"u has non-finite values: {ua}")
-        return ua
-
-    @staticmethod
-    def _check_vector(name: str, value: ArrayLike) -> FloatArray:
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape != (STATE_DIM,):
-            raise ValueError(f"{name} must have shape (4,), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            bad = ", ".join(
-                f"{STATE_NAMES[i]}={arr[i]}" for i in range(STATE_DIM) if not np.isfinite(arr[i])
-            )
-            raise ValueError(f"{name} has non-finite values ({bad}): {arr}")
-        return arr
+        return gp_features(self._config, x, u)
 
     # ---------------------------------------------------------------------------- update ----
 
@@ -432,11 +360,11 @@ class DisturbanceGP:
         ValueError
             If a shape is wrong or a value is not finite (the learner is left unchanged).
         """
-        xa = self._check_vector("x", x)
-        ra = self._check_vector("residual", residual)
-        ua = self._check_input(u)
+        xa = check_state("x", x)
+        ra = check_state("residual", residual)
+        ua = check_input(self._config, u)
         cfg = self._config
-        xf = self._features1(xa, ua)
+        xf = gp_features_one(self._config, xa, ua)
         n = self._n
         if self._cache_key != xf.tobytes():
             self._solve_at(xf)
@@ -584,12 +512,12 @@ class DisturbanceGP:
         DisturbanceBound
             The GP box, or the prior box while the window holds fewer than ``min_points``.
         """
-        xa = self._check_vector("x", x)
-        ua = self._check_input(u, batch=True)
+        xa = check_state("x", x)
+        ua = check_input(self._config, u, batch=True)
         if self._n < self._config.min_points:
             return self._prior
         if ua is None or ua.ndim == 1:
-            self._solve_at(self._features1(xa, ua))
+            self._solve_at(gp_features_one(self._config, xa, ua))
             mu = self._mu1
             half = self._c_eff * np.sqrt(self._var1)
             return DisturbanceBound(mu - half, mu + half)
