@@ -190,16 +190,22 @@ def continuation_reference(
     cont: Continuation | None,
     plan: Plan | None,
     now: float,
+    plan_time: float | None = None,
 ) -> tuple[FloatArray, FloatArray] | None:
     """The previous accepted reference shifted by one step, extended by the model.
 
     ``r'_k = r_{k+1}`` and ``u'_k = u_{k+1}`` for ``k < N - 1``; the last input ``u_e`` holds the
     lane (the lane-holding steering law,
-    :func:`~safe_tube_env.shield.backups.lane_steer`, toward the lane of the plan's end) and does
-    not accelerate (the previous last acceleration, at most 0), clipped to the tube's input set
-    ``U ⊖ K Z``; ``r'_N = f(r_N, u_e)``, so that the shifted nominal, which ends on ``r_N``, ends
-    on ``r'_N`` exactly. Extending with the previous last input instead would repeat its
-    steering, and a chain of continuations would drive a circle.
+    :func:`~safe_tube_env.shield.backups.lane_steer`, toward the lane of the plan's end) and,
+    with ``continuation_follows_plan`` and the current ``plan`` (started at ``plan_time``, s),
+    accelerates toward the plan's speed one step after the reference's end; else it does not
+    accelerate (the previous last acceleration, at most 0). The input is clipped to the tube's
+    input set ``U ⊖ K Z``; ``r'_N = f(r_N, u_e)``, so that the shifted nominal, which ends on
+    ``r_N``, ends on ``r'_N`` exactly. Without the plan's speed a chain of continuations keeps
+    the speed of its first reference: a car that crawls when its fresh QP's terminal set is out
+    of reach (a lateral offset of 0.1 m that 0.25 s at 1.5 m/s cannot make up) crawls on.
+    Extending with the previous last input instead would repeat its steering, and a chain of
+    continuations would drive a circle.
 
     Returns
     -------
@@ -215,7 +221,13 @@ def continuation_reference(
     cfg = setup.mpc
     d_plan = None if plan is None else float(plan.d[-1])
     steer = lane_steer(setup, perception, cont.x_ref[-1], 0.0, d_plan)
-    u_e = np.array([min(float(cont.u_ref[-1, 0]), 0.0), steer])
+    accel = min(float(cont.u_ref[-1, 0]), 0.0)
+    if setup.config.continuation_follows_plan and plan is not None and plan_time is not None:
+        # toward the plan's speed one step after the reference's end
+        t_next = now + (len(cont.x_ref) - 1) * setup.dt + setup.dt - plan_time
+        v_plan = float(np.interp(t_next, plan.t, plan.v))
+        accel = (v_plan - float(cont.x_ref[-1, 2])) / setup.dt
+    u_e = np.array([accel, steer])
     u_last = np.clip(u_e, cfg.u_lo - ts.KZ_lo, cfg.u_hi - ts.KZ_hi)
     end = setup.model.step(cont.x_ref[-1], u_last, setup.dt)
     end[3] = float(cont.x_ref[-1, 3]) + float(

@@ -246,6 +246,11 @@ class ShieldConfig:
         agents): the main candidate ends its nominal on the reference (the terminal set); when
         the next step's QP is infeasible the filter solves the continuation of the last accepted
         solve (``docs/tube_mpc.md``; default on).
+    continuation_follows_plan : bool
+        The continuation's one-step extension accelerates toward the current plan's speed
+        (within the tube's input set) instead of holding the last reference speed (default on,
+        :func:`~safe_tube_env.shield.candidate.continuation_reference`); off, a chain of
+        continuations never speeds up.
     plan_consistency : bool
         When no new Frenet candidate is feasible, keep the previous plan if the part of it still
         ahead is clear of the new prediction (default on); off, the planner's emergency plan
@@ -323,6 +328,7 @@ class ShieldConfig:
     least_bad_continuation: bool = True
     checked_last_resort: bool = True
     recursive_feasibility: bool = True
+    continuation_follows_plan: bool = True
     plan_consistency: bool = True
     plan_keep_min: float = 2.0
     plan_tube_margins: bool = True

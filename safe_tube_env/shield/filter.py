@@ -214,7 +214,12 @@ class SafetyFilter:
         terminal = self.config.recursive_feasibility and self.config.robust and target is None
         cont_ref = (
             continuation_reference(
-                setup, perception, state.continuation, state.plan, perception.time
+                setup,
+                perception,
+                state.continuation,
+                state.plan,
+                perception.time,
+                state.plan_time,
             )
             if terminal
             else None
