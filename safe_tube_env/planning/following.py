@@ -156,6 +156,11 @@ def too_close(
     # speeds at that sample is used for every longitudinal profile (a bound on the escape)
     reach = leaders.kappa_max * stop * stop / QUINTIC_CURVATURE_PEAK  # (n_T, n_V, N+1)
     step = d_target[None, :, None] - d  # (n_T, n_D, N+1)
+    # offset at rest: d moved toward d_T by at most ``reach`` (n_T, n_D, n_V, N+1), the same for
+    # every leader
+    d_rest = d[:, :, None, :] + np.sign(step)[:, :, None, :] * np.minimum(
+        np.abs(step)[:, :, None, :], reach[:, None, :, :]
+    )
     for i in range(leaders.n):
         s_i = float(leaders.s[i]) + float(leaders.v_lo[i]) * t  # (N+1,)
         ahead = s_i[None, None, :] - s  # (n_T, n_V, N+1)
@@ -172,10 +177,6 @@ def too_close(
         if not worse.any():
             continue
         side = half_width + float(leaders.half_width[i]) + leaders.position_accuracy
-        # offset at rest: d moved toward d_T by at most ``reach`` (n_T, n_D, n_V, N+1)
-        move = np.sign(step)[:, :, None, :] * np.minimum(
-            np.abs(step)[:, :, None, :], reach[:, None, :, :]
-        )
-        overlap = np.abs(d[:, :, None, :] + move - float(leaders.d[i])) < side
+        overlap = np.abs(d_rest - float(leaders.d[i])) < side
         out |= np.any(overlap & worse[:, None, :, :], axis=3)
     return out
