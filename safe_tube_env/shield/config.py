@@ -289,6 +289,13 @@ class ShieldConfig:
         toward the nearest lane centre (or holds its offset below 10 m of stopping distance).
     nonnegative_speed : bool
         Clamp the perceived speed at 0 m/s, since the plant never reverses (default on).
+    course_heading : bool
+        The lane-holding steering of the last resort and of the unverified continuations steers
+        on the perceived heading minus its bias measured against the car's motion over the last
+        second (:func:`~safe_tube_env.shield.course.course_heading_bias`; default on). Off, or
+        while the car has moved less than 3 m, minus the tube's heading centre: with a cold GP
+        (its prior box is centred) a perception heading bias ``b`` then turns the true heading
+        by ``-b`` and the car drifts ``16 b`` m off its lane centre.
     ladder : tuple of str
         The order in which the decision ladder's rules are tried, every name of
         :data:`RULE_NAMES` once with ``"brake_in_lane"`` last (default :data:`LADDER`).
@@ -338,6 +345,7 @@ class ShieldConfig:
     following_distance: bool = True
     lane_change_backups: bool = True
     nonnegative_speed: bool = True
+    course_heading: bool = True
     ladder: tuple[str, ...] = LADDER
     fault_hold: float = 1.0
     w_input_memory: int = 5

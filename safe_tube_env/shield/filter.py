@@ -48,6 +48,7 @@ from safe_tube_env.shield.backups import (
 )
 from safe_tube_env.shield.candidate import StepSolver, continuation_reference, solve_candidate
 from safe_tube_env.shield.config import BACKUP_MODES, ShieldConfig
+from safe_tube_env.shield.course import COURSE_WINDOW
 from safe_tube_env.shield.faults import ObstacleCheck, ego_estimate, held_occupancy, track_obstacles
 from safe_tube_env.shield.plan import PlanStep, plan_step
 from safe_tube_env.shield.region import (
@@ -472,6 +473,11 @@ class SafetyFilter:
             st.prev_theta_ref = float(x[3]) if np.isfinite(x[3]) else st.prev_theta_ref
         finite = bool(np.all(np.isfinite(x)))
         st.prev_x = x if finite and decision.rule != "ego_fault" else None
+        if st.prev_x is None:
+            st.course_poses = ()
+        else:
+            kept_poses = st.course_poses[max(0, len(st.course_poses) - COURSE_WINDOW + 2) :]
+            st.course_poses = (*kept_poses, np.asarray(x, dtype=float)[[0, 1, 3]].copy())
         st.prev_u = decision.u
         memory = self.config.w_input_memory
         kept = st.recent_u[max(0, len(st.recent_u) - memory + 1) :]

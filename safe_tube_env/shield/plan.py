@@ -26,6 +26,7 @@ from safe_tube_env.planning.frenet_planner import first_conflict_steps
 from safe_tube_env.planning.replan import replan_start
 from safe_tube_env.prediction import Occupancy, beside_in_other_lane, hold_in_lane
 from safe_tube_env.shield.backups import frenet_state, margin
+from safe_tube_env.shield.course import course_heading_bias
 from safe_tube_env.shield.region import nominal_heading_state, plan_footprint
 from safe_tube_env.shield.state import ShieldState
 from safe_tube_env.shield.types import Setup
@@ -50,7 +51,10 @@ class PlanStep:
         heading (:func:`~safe_tube_env.shield.region.nominal_heading_state`), or the start of
         the continuation reference.
     heading_bias : float
-        The heading centre of this step's tube ``Z``, rad.
+        The heading bias the lane-holding steering subtracts from the perceived heading, rad:
+        with ``ShieldConfig.course_heading`` the one measured against the car's motion
+        (:func:`~safe_tube_env.shield.course.course_heading_bias`) where the window allows,
+        else the heading centre of this step's tube ``Z``.
     """
 
     plan: Plan
@@ -222,6 +226,11 @@ def plan_step(
             ).theta
         )
     x_nom, heading_bias = nominal_heading_state(setup, perception, x, mpc, W, th_follow)
+    if cfg.course_heading:
+        poses = np.array([*state.course_poses, x[[0, 1, 3]]])
+        measured = course_heading_bias(poses, float(cfg.sensor_accuracy[3]))
+        if measured is not None:
+            heading_bias = measured
     if cont_start is not None:
         x_nom = cont_start.copy()
     length, width = plan_footprint(setup, perception, mpc, x, W, margin(setup, None))

@@ -456,8 +456,13 @@ def brake_in_lane(ctx: StepContext) -> Decision:
     """
     setup = ctx.setup
     rv = ctx.reverification
+    # the braking plan starts from the heading the car moves along (the perceived one minus its
+    # bias): from the perceived heading, its lateral start speed would carry ``v b`` sideways
+    # and the steering would follow that plan off the lane
+    x_moving = np.array(ctx.x, dtype=float)
+    x_moving[3] -= ctx.heading_bias
     stop = (
-        last_resort_plan(setup, ctx.perception, ctx.x, ctx.occ, ctx.margin, rv.lane_d)
+        last_resort_plan(setup, ctx.perception, x_moving, ctx.occ, ctx.margin, rv.lane_d)
         if setup.config.checked_last_resort
         else None
     )

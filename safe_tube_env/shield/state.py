@@ -107,6 +107,9 @@ class ShieldState:
         The last ego state the filter used: perceived, or estimated on an ego fault.
     tracks : tuple of ObstacleTrack
         The last good perception of each obstacle perceived or held on the last step.
+    course_poses : tuple of ndarray, shape (3,)
+        The perceived ego poses ``[p_x, p_y, theta]`` of the last steps, oldest first (at most
+        ``COURSE_WINDOW - 1``; :mod:`~safe_tube_env.shield.course`), cleared by an ego fault.
     """
 
     a_brake: float
@@ -124,3 +127,4 @@ class ShieldState:
     heading_bias: float = 0.0
     ego: FloatArray | None = None
     tracks: tuple[ObstacleTrack, ...] = ()
+    course_poses: tuple[FloatArray, ...] = ()
