@@ -174,6 +174,25 @@ def test_route_follows_successors_read_by_hand() -> None:
     assert test.road.lane_offsets == (0.0, 4.0)
 
 
+def test_the_opposite_direction_lane_is_road() -> None:
+    # ZAM_Over: lanelet 1000 (right bound y = -3.25, left bound y = 0 at x = 0) has the
+    # opposite-direction lanelet 1001 on its left (<adjacentLeft ref="1001" drivingDir="opposite">).
+    # Both are road; passing the parked car needs 1001.
+    ep = load_commonroad(DATA / "ZAM_Over-1_1.xml")
+    assert set(ep.road.lanelets) == {1000, 1001}
+    assert ep.road.lane_offsets == (0.0, 3.25)
+    assert ep.road.d_max == pytest.approx(1.625 + 3.25, abs=0.051)
+    same = load_commonroad(DATA / "ZAM_Over-1_1.xml", opposite_lanes=False)
+    assert same.road.lanelets == (1000,)
+    assert same.road.lane_offsets == (0.0,)
+    assert same.road.d_max == pytest.approx(1.625, abs=0.051)
+    # the middle point of 1001's centre line is on the road only with it
+    lls = ep.scenario.lanelets
+    centre = lls[1001].center[len(lls[1001].center) // 2]
+    assert any(points_in_polygon(centre[None, :], o)[0] for o in ep.road.outlines)
+    assert not any(points_in_polygon(centre[None, :], o)[0] for o in same.road.outlines)
+
+
 def test_reference_fit_of_a_circle_is_within_centimetres() -> None:
     # independent truth: a circle of radius 30 m, 120 degrees
     phi = np.linspace(0.0, 2.0 * np.pi / 3.0, 200)

@@ -18,6 +18,7 @@ from safe_tube_env.envs.commonroad_scenario.lanelet_graph import (
     find_route,
     initial_lanelet,
     lanelets_containing,
+    opposite_direction_neighbours,
     predecessors,
     same_direction_neighbours,
 )
@@ -235,7 +236,9 @@ def goal_reached(
     return not (goal.velocity is not None and not goal.velocity.contains(velocity, 1e-12))
 
 
-def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpisode:
+def build_commonroad(
+    scenario: Scenario, v_max: float = 30.0, opposite_lanes: bool = True
+) -> CommonRoadEpisode:
     """Route, road, goal and road users of a scenario.
 
     See :mod:`safe_tube_env.envs.commonroad_scenario`.
@@ -245,6 +248,10 @@ def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpiso
     scenario : Scenario
     v_max : float
         The ego's speed limit, m/s (caps the reference speed and sizes the route ahead).
+    opposite_lanes : bool
+        The corridor also holds the opposite-direction neighbours of its lanelets (default):
+        they are road (CommonRoad's road boundary is the union of the lanelets) and the lane to
+        pass a parked car in (``ZAM_Over``). Off, only the same-direction lanes.
 
     Raises
     ------
@@ -290,6 +297,8 @@ def build_commonroad(scenario: Scenario, v_max: float = 30.0) -> CommonRoadEpiso
     corridor: list[int] = []
     for lid in [*chain, *route]:
         corridor += [lid, *same_direction_neighbours(lls[lid])]
+    if opposite_lanes:
+        corridor += [o for lid in list(corridor) for o in opposite_direction_neighbours(lls[lid])]
     members: list[int] = list(dict.fromkeys(corridor))
     outlines = tuple(lls[i].polygon for i in members) + tuple(
         entry_apron(lls[i]) for i in members if not predecessors(scenario, i)
@@ -400,12 +409,15 @@ def far_position(i: int) -> FloatArray:
     return np.array([_FAR + 50.0 * i, _FAR])
 
 
-def load_commonroad(path: str | os.PathLike[str], v_max: float = 30.0) -> CommonRoadEpisode:
-    """Read a CommonRoad file and build its episode (cached per path and ``v_max``)."""
-    key = (os.path.abspath(os.fspath(path)), float(v_max))
+def load_commonroad(
+    path: str | os.PathLike[str], v_max: float = 30.0, opposite_lanes: bool = True
+) -> CommonRoadEpisode:
+    """Read a CommonRoad file and build its episode (cached per path, ``v_max`` and
+    ``opposite_lanes``; see :func:`build_commonroad`)."""
+    key = (os.path.abspath(os.fspath(path)), float(v_max), bool(opposite_lanes))
     if key not in _CACHE:
-        _CACHE[key] = build_commonroad(read_scenario(path), v_max)
+        _CACHE[key] = build_commonroad(read_scenario(path), v_max, opposite_lanes)
     return _CACHE[key]
 
 
-_CACHE: dict[tuple[str, float], CommonRoadEpisode] = {}
+_CACHE: dict[tuple[str, float, bool], CommonRoadEpisode] = {}

@@ -31,6 +31,7 @@ __all__ = [
     "find_route",
     "initial_lanelet",
     "lanelets_containing",
+    "opposite_direction_neighbours",
     "predecessors",
     "same_direction_neighbours",
     "successors",
@@ -83,6 +84,26 @@ def same_direction_neighbours(ll: Lanelet) -> list[int]:
     if ll.adjacent_left is not None and ll.adjacent_left_same:
         out.append(ll.adjacent_left)
     if ll.adjacent_right is not None and ll.adjacent_right_same:
+        out.append(ll.adjacent_right)
+    return out
+
+
+def opposite_direction_neighbours(ll: Lanelet) -> list[int]:
+    """Ids of the lanelet's left and right neighbours that run against its direction.
+
+    Parameters
+    ----------
+    ll : Lanelet
+
+    Returns
+    -------
+    list of int
+        The left neighbour first, if it is an opposite-direction one, then the right.
+    """
+    out = []
+    if ll.adjacent_left is not None and not ll.adjacent_left_same:
+        out.append(ll.adjacent_left)
+    if ll.adjacent_right is not None and not ll.adjacent_right_same:
         out.append(ll.adjacent_right)
     return out
 
