@@ -224,6 +224,13 @@ def _stop_profiles(
     return out
 
 
+# The prepared arrays of the occupancies the emergency stops were checked against: a shield step
+# verifies several backups against one backup occupancy (and the last resort against the
+# step's), which would otherwise be prepared once per call. Keyed on identity (the cache holds
+# the occupancies, so their ids cannot be reused); the arrays are only read.
+_STOP_OCCUPANCY_CACHE = OccupancyCache(size=4)
+
+
 @numba.njit(cache=True, nogil=True)
 def _stop_check(
     out: FloatArray,
@@ -674,7 +681,11 @@ def emergency_stop_plan(
             TOL,
         ]
     )
-    arr = occupancy_arrays(occupancy, cfg.dt) if occupancy is not None else EMPTY_OCCUPANCY
+    arr = (
+        occupancy_arrays(occupancy, cfg.dt, _STOP_OCCUPANCY_CACHE)
+        if occupancy is not None
+        else EMPTY_OCCUPANCY
+    )
     reason = _stop_check(
         rows, rx, ry, rth, rk, limits, 0.5 * ego_length, 0.5 * ego_width,
         occupancy is not None, arr.polygons, arr.normals, arr.centres, arr.radii,
