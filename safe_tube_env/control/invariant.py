@@ -186,10 +186,18 @@ def mrpi_parameters(
     return int(s), float(alpha)
 
 
+# Matrices (their bytes and shape) already found Schur stable: the tube MPC builds every RPI set
+# of one LQR gain from the same A_K, and the eigenvalues are the costliest part of the check.
+_SCHUR_STABLE: dict[tuple[tuple[int, ...], bytes], None] = {}
+
+
 def _check_schur(A_K: ArrayLike) -> FloatArray:
     A = np.ascontiguousarray(np.asarray(A_K, dtype=np.float64))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"A_K must be square, got shape {A.shape}")
+    key = (A.shape, A.tobytes())
+    if key in _SCHUR_STABLE:  # finite and stable when it was stored
+        return A
     if not np.all(np.isfinite(A)):
         raise ValueError("A_K must be finite")
     rho = spectral_radius(A)
@@ -197,6 +205,9 @@ def _check_schur(A_K: ArrayLike) -> FloatArray:
         raise ValueError(
             f"A_K is not Schur stable: spectral radius {rho:.6g} >= 1; no bounded RPI set exists"
         )
+    if len(_SCHUR_STABLE) >= 1024:
+        _SCHUR_STABLE.clear()
+    _SCHUR_STABLE[key] = None
     return A
 
 
