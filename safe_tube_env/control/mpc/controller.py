@@ -129,6 +129,24 @@ class _KernelData:
     u_hi: FloatArray
 
 
+@dataclass(frozen=True)
+class _TubeMemo:
+    """The last robust query of :meth:`_LTVMPC.tube` and its answer.
+
+    ``W`` with its read-only ``lo``, ``hi`` arrays (recognized by identity), the LQR and tube
+    cache keys the query mapped to, and the cached tube.
+    """
+
+    v_ref: float
+    theta_ref: float
+    W: Any
+    lo: FloatArray
+    hi: FloatArray
+    lqr_key: int
+    key: tuple[Any, ...]
+    tube: TubeSet
+
+
 class _LTVMPC:
     """Shared machinery of :class:`NominalMPC` and :class:`TubeMPC` (``robust`` switches)."""
 
@@ -139,6 +157,7 @@ class _LTVMPC:
         self.model = KinematicBicycle(self.config.wheelbase)
         self._lqr_cache: OrderedDict[int, HeadingFrameLQR] = OrderedDict()
         self._tube_cache: OrderedDict[tuple[Any, ...], TubeSet] = OrderedDict()
+        self._tube_memo: _TubeMemo | None = None  # the last robust query (_remember_tube)
         self._ws = QPWorkspace()
         self._buf = _Buffers()
         self._plan: _Plan | None = None
@@ -182,6 +201,21 @@ class _LTVMPC:
         See the module docstring ("Caching of Z") for the conservative quantization.
         """
         cfg = self.config
+        memo = self._tube_memo
+        if (
+            memo is not None
+            and memo.W is W
+            and memo.lo is getattr(W, "lo", None)
+            and memo.hi is getattr(W, "hi", None)
+            and memo.v_ref == float(v_ref)
+            and memo.theta_ref == float(theta_ref)
+            and self._lqr_cache.get(memo.lqr_key) is memo.tube.lqr
+            and self._tube_cache.get(memo.key) is memo.tube
+        ):
+            # the last query again (a step asks for the tube at one reference start several
+            # times): the same LQR and cache key, so the same cached tube, moved to the end
+            self._tube_cache.move_to_end(memo.key)
+            return memo.tube
         lqr = self.lqr(v_ref)
         if W is None or not self.robust:
             zt = self._zero_tubes.get(id(lqr))
@@ -205,6 +239,7 @@ class _LTVMPC:
         hit = self._tube_cache.get(key)
         if hit is not None:
             self._tube_cache.move_to_end(key)
+            self._remember_tube(v_ref, theta_ref, W, key, hit)
             return hit
         th_q = ith * cfg.heading_quantum
         T = heading_frame(th_q) if cfg.W_frame == "global" else np.eye(N_X)
@@ -235,7 +270,29 @@ class _LTVMPC:
         self._tube_cache[key] = ts
         if len(self._tube_cache) > cfg.cache_size:
             self._tube_cache.popitem(last=False)
+        self._remember_tube(v_ref, theta_ref, W, key, ts)
         return ts
+
+    def _remember_tube(
+        self, v_ref: float, theta_ref: float, W: DisturbanceLike, key: tuple[Any, ...], ts: TubeSet
+    ) -> None:
+        """Keep the last robust query of :meth:`tube`, for a box ``W`` with read-only arrays.
+
+        Such a ``W`` (e.g. ``learning.DisturbanceBound``, frozen with read-only ``lo``, ``hi``)
+        is recognized again by the identity of the object and of its two arrays.
+        """
+        lo, hi = getattr(W, "lo", None), getattr(W, "hi", None)
+        if (
+            isinstance(lo, np.ndarray)
+            and isinstance(hi, np.ndarray)
+            and not lo.flags.writeable
+            and not hi.flags.writeable
+        ):
+            cfg = self.config
+            lqr_key = round(max(float(v_ref), cfg.v_floor) / cfg.speed_quantum)
+            self._tube_memo = _TubeMemo(float(v_ref), float(theta_ref), W, lo, hi, lqr_key, key, ts)
+        else:
+            self._tube_memo = None
 
     # ------------------------------------------------------------------ solve
     def solve(
