@@ -56,16 +56,23 @@ def inner_zonotope(Z: Zonotope, max_generators: int, block: int) -> tuple[FloatA
     blocks = G.reshape(G.shape[0], s, block)  # [:, i, j] = A^i g_j
     out = np.zeros((G.shape[0], block, q))
     norms = np.linalg.norm(blocks, axis=0)  # (s, block)
+    cums = np.cumsum(norms, axis=0)  # sequential along each column, as per column
+    runs = np.arange(q + 1)
     for j in range(block):
-        cum = np.cumsum(norms[:, j])
+        cum = cums[:, j]
         total = cum[-1]
         if total <= 0.0:
             continue
         run = np.minimum((q * (cum - 0.5 * norms[:, j]) / total).astype(int), q - 1)
+        # cum - norms / 2 never decreases, so each run is a contiguous range of the A^i g_j
+        ends = np.searchsorted(run, runs).tolist()
+        Bj = blocks[:, :, j]
         for r in range(q):
-            sel = blocks[:, run == r, j]
-            if sel.shape[1] == 0:
+            if ends[r + 1] <= ends[r]:
                 continue
+            # the run's columns in the layout of blocks[:, run == r, j] (Fortran order), so that
+            # the products below are the same BLAS calls on the same memory
+            sel = Bj[:, ends[r] : ends[r + 1]].copy(order="F")
             ref = sel[:, 0]
             sign = np.where(ref @ sel >= 0.0, 1.0, -1.0)
             out[:, j, r] = sel @ sign
