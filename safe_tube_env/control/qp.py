@@ -23,6 +23,7 @@ The QP handed to the solver is ``min 1/2 z^T P z + q^T z  s.t.  G z <= h,  lb <=
 
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -228,6 +229,35 @@ def _daqp_with_equalities(ws: QPWorkspace, options: dict[str, Any]) -> FloatArra
     return np.asarray(x, dtype=float) if exitflag > 0 else None
 
 
+def _daqp_inequalities(ws: QPWorkspace, options: dict[str, Any]) -> FloatArray | None:
+    """DAQP's own API for a QP without equality rows: the call qpsolvers 4.13 makes, direct.
+
+    The arrays handed to ``daqp.solve`` are built exactly as qpsolvers' ``daqp_solve_problem``
+    builds them for a dense problem with ``lb``, ``ub`` and (possibly no) ``G z <= h``: the
+    box rows first in ``bupper``/``blower``, then ``h`` over ``-1e30``, ``G`` itself as the
+    constraint matrix, all senses 0, no primal start. Skipping qpsolvers' problem and
+    solution objects saves its per-call overhead; the solver sees the same problem.
+    """
+    import daqp
+
+    ms = ws.ub.size
+    mineq = ws.n_ineq if ws.n_ineq > 0 else 0
+    bupper = np.empty(ms + mineq)
+    blower = np.full(ms + mineq, -1e30)
+    bupper[:ms] = ws.ub
+    blower[:ms] = ws.lb
+    if mineq > 0:
+        bupper[ms:] = ws.h
+        rows = ws.G
+    else:
+        rows = np.zeros((0, ws.q.size))
+    sense = np.zeros(ms + mineq, dtype=ctypes.c_int)
+    x, _, exitflag, _ = daqp.solve(
+        ws.P, ws.q, rows, bupper, blower, sense, primal_start=None, **options
+    )
+    return x if exitflag > 0 else None
+
+
 def solve_qp(
     ws: QPWorkspace,
     solver: str = "daqp",
@@ -271,6 +301,8 @@ def solve_qp(
     try:
         if solver == "daqp" and n_eq > 0:
             x = _daqp_with_equalities(ws, kwargs)
+        elif solver == "daqp":
+            x = _daqp_inequalities(ws, kwargs)
         elif solver == "proxqp" and n_eq == 0:
             x = _solve_proxqp(ws, kwargs)
         else:
