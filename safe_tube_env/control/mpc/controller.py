@@ -590,11 +590,13 @@ class _LTVMPC:
         )
         k0 = 0 if self.robust else 1
         if face_steps is not None:
-            # inactive faces: the row 0 <= 1 (always satisfied, never active)
-            for k in range(k0, N + 1):
-                off = (k - k0) * (n_c + 4) + np.flatnonzero(~face_steps[k])
-                ws.G[off] = 0.0
-                ws.h[off] = 1.0
+            # inactive faces: the row 0 <= 1 (always satisfied, never active); face j of step
+            # k is row (k - k0) (n_c + 4) + j, i.e. flat index i = (k - k0) n_c + j plus 4 per
+            # step before it
+            flat = np.flatnonzero(~face_steps[k0:])
+            off = flat + 4 * (flat // n_c)
+            ws.G[off] = 0.0
+            ws.h[off] = 1.0
             b_tight[~face_steps] = np.inf
         row = nrow
         for k, P in extra:
