@@ -47,7 +47,7 @@ from safe_tube_env.control.mpc.kernels import (
     P_WT,
     P_XI,
     assemble_kernel,
-    generator_support_kernel,
+    lookahead_kernel,
 )
 from safe_tube_env.control.mpc.tightening import tighten_constraints, tube_bounds
 from safe_tube_env.control.mpc.tube import box_of, inner_zonotope, round_kernel, wrap_angle
@@ -648,25 +648,31 @@ class _LTVMPC:
         n_c = A.shape[0]
         # all steps k = 1..N at once, shape (N, n_c[, ...]); the elementwise operations and the
         # reductions are those of the per-step formulas (the same floating-point results)
-        th = xr[1:, 3]
-        c = np.array([math.cos(float(t)) for t in th])[:, None]
-        sn = np.array([math.sin(float(t)) for t in th])[:, None]
-        a0, a1 = A[None, :, 0], A[None, :, 1]
-        d0 = a0 * c + a1 * sn
-        d1 = -a0 * sn + a1 * c
-        reach = T * np.maximum(xr[1:, 2], 0.0)[:, None]
-        dth = reach * d1
-        supp = d0 * kd.Zc[0] + d1 * kd.Zc[1] + dth * kd.Zc[3]
-        if kd.Zg.shape[1]:
-            Zg = np.ascontiguousarray(kd.Zg, dtype=np.float64)
-            supp = supp + generator_support_kernel(d0, d1, dth, Zg[0], Zg[1], Zg[3])
-        b_look = X_c.b - margin_N - margin_F[1:] - supp
+        th = xr[1:, 3].tolist()
+        c = np.array([math.cos(t) for t in th])
+        sn = np.array([math.sin(t) for t in th])
+        reach = T * np.maximum(xr[1:, 2], 0.0)
         G = ws.G[row : row + N * n_c].reshape(N, n_c, -1)
         np.matmul(A, S[1:, :2], out=G)
-        G += dth[:, :, None] * S[1:, None, 3]
         p = xr[1:, :2] + s[1:, :2]
-        h = b_look - np.matmul(A, p[:, :, None])[:, :, 0] - dth * s[1:, None, 3]
-        ws.h[row : row + N * n_c] = h.reshape(-1)
+        M = np.matmul(A, p[:, :, None])[:, :, 0]
+        # the direction, its support on Z, G += dth S_k[3] and h, entrywise (lookahead_kernel)
+        lookahead_kernel(
+            A,
+            np.ascontiguousarray(X_c.b, dtype=np.float64),
+            c,
+            sn,
+            reach,
+            kd.Zc,
+            kd.Zg,
+            margin_N,
+            margin_F[1:],
+            np.ascontiguousarray(S[1:, 3]),
+            np.ascontiguousarray(s[1:, 3]),
+            np.ascontiguousarray(M),
+            G,
+            ws.h[row : row + N * n_c].reshape(N, n_c),
+        )
         if face_steps is not None:
             off = row + np.flatnonzero(~face_steps[1:])
             ws.G[off] = 0.0

@@ -39,6 +39,7 @@ __all__ = [
     "footprint_one",
     "generator_support_kernel",
     "linearize_kernel",
+    "lookahead_kernel",
     "tighten_kernel",
 ]
 
@@ -302,6 +303,70 @@ def generator_support_kernel(
                 buf[i] = abs(a * g0[i] + b * g1[i] + c * g3[i])
             out[k, j] = 0.0 + _pairwise_sum(buf, 0, m, stack, vals)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def lookahead_kernel(
+    A: FloatArray,
+    b: FloatArray,
+    c: FloatArray,
+    sn: FloatArray,
+    reach: FloatArray,
+    Zc: FloatArray,
+    Zg: FloatArray,
+    margin_N: FloatArray,
+    margin_F: FloatArray,
+    S3: FloatArray,
+    s3: FloatArray,
+    M: FloatArray,
+    G: FloatArray,
+    h: FloatArray,
+) -> None:
+    """The elementwise part of the drift look-ahead rows (``TubeMPC._lookahead_rows``).
+
+    For steps ``k = 1..N`` (index ``k - 1``) and faces ``j``: the heading-frame direction
+    ``d0 = a0 c_k + a1 s_k``, ``d1 = -a0 s_k + a1 c_k``, ``dth = reach_k d1``, its support on
+    ``Z`` (centre, then the generators' sum of :func:`generator_support_kernel`), the offset
+    ``b_look = b - margin_N - margin_F[k] - supp``; then ``G[k - 1] += dth S3[k - 1]`` (``G``
+    holding ``H S_k[:2]``, ``S3`` the rows ``S_k[3]``) and ``h = b_look - M - dth s3`` (``M``
+    the rows ``H (x_ref_k + s_k)[:2]``, ``s3`` the ``s_k[3]``). Each entry is the same sequence
+    of IEEE operations as numpy's broadcast expressions of the former code (no contraction
+    into FMA, left-to-right sums), so the rows are the same bits.
+
+    Shapes: ``A`` (n_c, 2), ``b`` and ``margin_N`` (n_c,), ``c``, ``sn``, ``reach``, ``s3``
+    (N,), ``Zc`` (4,), ``Zg`` (4, m), ``margin_F`` (N, n_c) (steps 1..N), ``S3`` (N, nz),
+    ``M`` (N, n_c); written: ``G`` (N, n_c, nz), ``h`` (N, n_c).
+    """
+    N = c.shape[0]
+    n_c = A.shape[0]
+    nz = G.shape[2]
+    d0 = np.empty((N, n_c))
+    d1 = np.empty((N, n_c))
+    dth = np.empty((N, n_c))
+    for k in range(N):
+        for j in range(n_c):
+            a0 = A[j, 0]
+            a1 = A[j, 1]
+            d0[k, j] = a0 * c[k] + a1 * sn[k]
+            d1[k, j] = -a0 * sn[k] + a1 * c[k]
+            dth[k, j] = reach[k] * d1[k, j]
+    has_gen = Zg.shape[1] > 0
+    gen = np.zeros((N, n_c))
+    if has_gen:
+        gen = generator_support_kernel(
+            d0, d1, dth, np.ascontiguousarray(Zg[0]), np.ascontiguousarray(Zg[1]),
+            np.ascontiguousarray(Zg[3]),
+        )  # fmt: skip
+    for k in range(N):
+        for j in range(n_c):
+            supp = d0[k, j] * Zc[0] + d1[k, j] * Zc[1] + dth[k, j] * Zc[3]
+            if has_gen:
+                supp = supp + gen[k, j]
+            b_look = b[j] - margin_N[j] - margin_F[k, j] - supp
+            t = dth[k, j]
+            for z in range(nz):
+                G[k, j, z] = G[k, j, z] + t * S3[k, z]
+            h[k, j] = b_look - M[k, j] - t * s3[k]
 
 
 @numba.njit(cache=True, nogil=True)
