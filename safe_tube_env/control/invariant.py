@@ -157,11 +157,19 @@ def _symmetric_part(Wz: Zonotope) -> tuple[FloatArray, FloatArray]:
     scale = float(np.max(np.abs(G))) if G.size else 0.0
     if scale == 0.0:
         return np.zeros((n, 0)), np.zeros((0, n))
-    if np.linalg.matrix_rank(G, tol=1e-12 * scale) < n:
+    diagonal = G.shape[1] == n and np.count_nonzero(G - np.diag(np.diag(G))) == 0
+    if diagonal and bool(np.all(np.abs(np.diag(G)) > 1e-9 * scale)):
+        # a square diagonal G's singular values are its |G_ii|; an SVD computes them to about
+        # 1e-15 scale, so matrix_rank (tol 1e-12 scale) would find full rank: skip the SVD
+        full_rank = True
+    else:
+        full_rank = bool(np.linalg.matrix_rank(G, tol=1e-12 * scale) >= n)
+    if not full_rank:
         # Raković's Thm. 1 needs 0 in int(W0): inflate flat directions by 1e-9 of the size.
         # A set that is RPI for the inflated W0' ⊇ W0 is RPI for W0.
         G = np.hstack([G, 1e-9 * scale * np.eye(n)])
-    if G.shape[1] == n and np.count_nonzero(G - np.diag(np.diag(G))) == 0:
+        diagonal = False  # n more columns
+    if diagonal:
         Gpinv = np.diag(1.0 / np.diag(G))
     else:
         Gpinv = np.asarray(np.linalg.pinv(G), dtype=np.float64)
