@@ -58,7 +58,12 @@ def rectangle_corners(
     hw = half_w[..., None] * signs_w
     dx = hl * c[..., None] - hw * s[..., None]
     dy = hl * s[..., None] + hw * c[..., None]
-    return np.stack((center[..., 0:1] + dx, center[..., 1:2] + dy), axis=-1)
+    px = center[..., 0:1] + dx
+    py = center[..., 1:2] + dy
+    out = np.empty((*px.shape, 2))  # np.stack((px, py), axis=-1), without its overhead
+    out[..., 0] = px
+    out[..., 1] = py
+    return out
 
 
 def box_polygon(lo: ArrayLike, hi: ArrayLike) -> FloatArray:
