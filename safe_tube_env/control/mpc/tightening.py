@@ -69,6 +69,27 @@ def footprint_support(
     return np.asarray(rho * val)
 
 
+# The generator row sums |G|·1 of the last few tubes asked about (a step asks for the bounds
+# of one tube several times): (G, its row sums), newest first. Only for read-only arrays that
+# own their data (a tube's Z), recognized by identity; the entries hold them.
+_GABS_CACHE: list[tuple[FloatArray, FloatArray]] = []
+
+
+def _generator_abs_sums(G: FloatArray) -> FloatArray:
+    """``np.abs(G).sum(axis=1)`` (the cached value for a read-only ``G`` seen lately)."""
+    cacheable = isinstance(G, np.ndarray) and not G.flags.writeable and G.base is None
+    if cacheable:
+        for G_c, gabs in _GABS_CACHE:
+            if G_c is G:
+                return gabs
+    gabs = np.abs(G).sum(axis=1)
+    if cacheable:
+        gabs.setflags(write=False)
+        _GABS_CACHE.insert(0, (G, gabs))
+        del _GABS_CACHE[4:]
+    return gabs
+
+
 def tube_bounds(
     c: FloatArray, G: FloatArray, config: MPCConfig
 ) -> tuple[FloatArray, FloatArray, float, float]:
@@ -78,7 +99,7 @@ def tube_bounds(
     ``[theta_ref - spread_lo, theta_ref + spread_hi]`` of the footprint (see
     :func:`tighten_constraints`).
     """
-    gabs = np.abs(G).sum(axis=1) if G.shape[1] else np.zeros(N_X)
+    gabs = _generator_abs_sums(G) if G.shape[1] else np.zeros(N_X)
     if config.nominal_heading_error is None:
         spread_lo = spread_hi = config.theta_max + config.perception_heading_error
         dtheta_bounds = np.array(
