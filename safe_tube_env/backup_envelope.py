@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -158,8 +158,8 @@ class PreparedObstacles:
     def subset(self, rows: ArrayLike) -> PreparedObstacles:
         """The cars at positions ``rows``, in that order."""
         r = np.asarray(rows, dtype=np.intp).reshape(-1)
-        return replace(
-            self,
+        # the constructor directly (what dataclasses.replace calls, without its field walk)
+        return type(self)(
             xy=self.xy[r],
             v=self.v[r],
             heading=self.heading[r],
@@ -170,6 +170,8 @@ class PreparedObstacles:
             direction=self.direction[r],
             k_off=self.k_off[r],
             lane_of=self.lane_of[r],
+            tables=self.tables,
+            rows=self.rows,
             indices=self.indices[r],
         )
 
@@ -312,10 +314,19 @@ def _any_overlap(rect: FloatArray, polys: FloatArray) -> bool:
     return False
 
 
+@numba.njit(cache=True, nogil=True)
+def _ordered(a: FloatArray, b: FloatArray) -> bool:
+    """Whether no ``a_k < 0`` and no ``b_k < a_k`` (NaNs pass, as with ``np.any``)."""
+    for k in range(a.shape[0]):
+        if a[k] < 0.0 or b[k] < a[k]:
+            return False
+    return True
+
+
 def _times(t0: ArrayLike, t1: ArrayLike) -> tuple[FloatArray, FloatArray]:
     a = np.atleast_1d(np.asarray(t0, dtype=np.float64))
     b = np.atleast_1d(np.asarray(t1, dtype=np.float64))
-    if a.shape != b.shape or a.ndim != 1 or np.any(a < 0.0) or np.any(b < a):
+    if a.shape != b.shape or a.ndim != 1 or not _ordered(a, b):
         raise ValueError("need 1-D t0, t1 of one shape with 0 <= t0 <= t1")
     return a, b
 

@@ -248,12 +248,10 @@ def backup_occupancy(
         k = np.arange(n_short, K)
         # shifted index k covers [(k + 1) dt_p, (k + 2) dt_p] after the perception time
         poly[n_short:] = envelope_polygons(prep, (k + 1) * occ.dt, (k + 2) * occ.dt, setup.envelope)
-    occupancy = Occupancy(
-        polygons=poly,
-        times=occ.times,
-        dt=occ.dt,
-        short_term_steps=n_short,
-        owner=np.repeat(np.arange(len(occ_keep), dtype=np.int64), m),
+    # valid by construction (float64 (K, n m, 4, 2) polygons, the prediction's times,
+    # 0 <= n_short <= K, every owner 0..n-1 used m times): no re-validation
+    occupancy = Occupancy.from_validated(
+        poly, occ.times, occ.dt, n_short, np.repeat(np.arange(len(occ_keep), dtype=np.int64), m)
     )
     return BackupCheck(occupancy, kept, float(a_brake), float(a_pass), bool(accelerating))
 
