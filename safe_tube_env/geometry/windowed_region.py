@@ -204,7 +204,7 @@ def time_windowed_faces(
     which = np.flatnonzero(own).astype(np.int64)
     rows_A = [A]
     rows_b = [b]
-    steps = [np.broadcast_to(every, (K, f))]
+    steps = [np.repeat(every[None, :], K, axis=0)]
     same = np.all(np.abs(A[:, None, :] - D[None, :, :]) <= 1e-12, axis=2) & (
         np.abs(b[:, None] - d[None, :]) <= tol
     )
@@ -220,10 +220,11 @@ def time_windowed_faces(
         own_b: list[float] = []
         own_steps: list[BoolArray] = []
         index: dict[tuple[float, float, float], int] = {}  # equal half-planes share a row
-        for t, i in enumerate(which):
+        every_step = np.ones(K, dtype=bool)
+        for t, i in enumerate(which.tolist()):
             n = res[t, :2]
             c = float((obstacles[i] @ n).min())
-            active = rel[:, i] if i < n_t else np.ones(K, dtype=bool)
+            active = rel[:, i] if i < n_t else every_step
             key = (float(n[0]), float(n[1]), c)
             j = index.get(key)
             if j is not None:
