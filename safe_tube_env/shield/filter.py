@@ -28,6 +28,7 @@ commands, never the true state.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -291,11 +292,18 @@ class SafetyFilter:
             return None, False
         up = np.asarray(u_policy, dtype=float).reshape(-1)
         tol = 1e-9
+        if up.shape != (2,):
+            return None, True
+        # the two entries as floats: the checks of np.isfinite and of up < u_low - tol,
+        # up > u_high + tol, without the array operations
+        a, d = float(up[0]), float(up[1])
+        lo, hi = self.u_low, self.u_high
         if (
-            up.shape != (2,)
-            or not np.all(np.isfinite(up))
-            or np.any(up < self.u_low - tol)
-            or np.any(up > self.u_high + tol)
+            not (math.isfinite(a) and math.isfinite(d))
+            or a < float(lo[0]) - tol
+            or d < float(lo[1]) - tol
+            or a > float(hi[0]) + tol
+            or d > float(hi[1]) + tol
         ):
             return None, True
         return up, False
