@@ -257,7 +257,11 @@ class Plan:
 
     def states(self) -> FloatArray:
         """Car states ``[p_x, p_y, v, theta]`` along the plan, shape (N + 1, 4)."""
-        return np.stack((self.x, self.y, self.v, self.theta), axis=-1)
+        cols = (self.x, self.y, self.v, self.theta)
+        out = np.empty((*np.shape(self.x), 4), dtype=np.result_type(*cols))  # np.stack(cols, -1)
+        for j in range(4):
+            out[..., j] = cols[j]
+        return out
 
     def frenet_state(self, k: int = 0) -> FrenetState:
         """Frenet state at grid index ``k`` (e.g. to re-plan from the previous plan)."""

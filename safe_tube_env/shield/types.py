@@ -135,7 +135,11 @@ class Trajectory:
         """States at absolute times ``t`` (linear interpolation, held at both ends), (..., 4)."""
         tau = (np.asarray(t, dtype=float) - self.t0) / self.dt
         grid = np.arange(len(self.states), dtype=float)
-        return np.stack([np.interp(tau, grid, self.states[:, j]) for j in range(4)], axis=-1)
+        cols = [np.interp(tau, grid, self.states[:, j]) for j in range(4)]
+        out = np.empty((*np.shape(cols[0]), 4))  # np.stack(cols, axis=-1), without its overhead
+        for j in range(4):
+            out[..., j] = cols[j]
+        return out
 
     @property
     def t_end(self) -> float:
