@@ -157,11 +157,19 @@ def _symmetric_part(Wz: Zonotope) -> tuple[FloatArray, FloatArray]:
     scale = float(np.max(np.abs(G))) if G.size else 0.0
     if scale == 0.0:
         return np.zeros((n, 0)), np.zeros((0, n))
-    if np.linalg.matrix_rank(G, tol=1e-12 * scale) < n:
+    diagonal = G.shape[1] == n and np.count_nonzero(G - np.diag(np.diag(G))) == 0
+    if diagonal and bool(np.all(np.abs(np.diag(G)) > 1e-9 * scale)):
+        # a square diagonal G's singular values are its |G_ii|; an SVD computes them to about
+        # 1e-15 scale, so matrix_rank (tol 1e-12 scale) would find full rank: skip the SVD
+        full_rank = True
+    else:
+        full_rank = bool(np.linalg.matrix_rank(G, tol=1e-12 * scale) >= n)
+    if not full_rank:
         # Raković's Thm. 1 needs 0 in int(W0): inflate flat directions by 1e-9 of the size.
         # A set that is RPI for the inflated W0' ⊇ W0 is RPI for W0.
         G = np.hstack([G, 1e-9 * scale * np.eye(n)])
-    if G.shape[1] == n and np.count_nonzero(G - np.diag(np.diag(G))) == 0:
+        diagonal = False  # n more columns
+    if diagonal:
         Gpinv = np.diag(1.0 / np.diag(G))
     else:
         Gpinv = np.asarray(np.linalg.pinv(G), dtype=np.float64)
@@ -186,10 +194,18 @@ def mrpi_parameters(
     return int(s), float(alpha)
 
 
+# Matrices (their bytes and shape) already found Schur stable: the tube MPC builds every RPI set
+# of one LQR gain from the same A_K, and the eigenvalues are the costliest part of the check.
+_SCHUR_STABLE: dict[tuple[tuple[int, ...], bytes], None] = {}
+
+
 def _check_schur(A_K: ArrayLike) -> FloatArray:
     A = np.ascontiguousarray(np.asarray(A_K, dtype=np.float64))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"A_K must be square, got shape {A.shape}")
+    key = (A.shape, A.tobytes())
+    if key in _SCHUR_STABLE:  # finite and stable when it was stored
+        return A
     if not np.all(np.isfinite(A)):
         raise ValueError("A_K must be finite")
     rho = spectral_radius(A)
@@ -197,6 +213,9 @@ def _check_schur(A_K: ArrayLike) -> FloatArray:
         raise ValueError(
             f"A_K is not Schur stable: spectral radius {rho:.6g} >= 1; no bounded RPI set exists"
         )
+    if len(_SCHUR_STABLE) >= 1024:
+        _SCHUR_STABLE.clear()
+    _SCHUR_STABLE[key] = None
     return A
 
 

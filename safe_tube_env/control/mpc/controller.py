@@ -47,7 +47,7 @@ from safe_tube_env.control.mpc.kernels import (
     P_WT,
     P_XI,
     assemble_kernel,
-    generator_support_kernel,
+    lookahead_kernel,
 )
 from safe_tube_env.control.mpc.tightening import tighten_constraints, tube_bounds
 from safe_tube_env.control.mpc.tube import box_of, inner_zonotope, round_kernel, wrap_angle
@@ -129,6 +129,24 @@ class _KernelData:
     u_hi: FloatArray
 
 
+@dataclass(frozen=True)
+class _TubeMemo:
+    """The last robust query of :meth:`_LTVMPC.tube` and its answer.
+
+    ``W`` with its read-only ``lo``, ``hi`` arrays (recognized by identity), the LQR and tube
+    cache keys the query mapped to, and the cached tube.
+    """
+
+    v_ref: float
+    theta_ref: float
+    W: Any
+    lo: FloatArray
+    hi: FloatArray
+    lqr_key: int
+    key: tuple[Any, ...]
+    tube: TubeSet
+
+
 class _LTVMPC:
     """Shared machinery of :class:`NominalMPC` and :class:`TubeMPC` (``robust`` switches)."""
 
@@ -139,6 +157,7 @@ class _LTVMPC:
         self.model = KinematicBicycle(self.config.wheelbase)
         self._lqr_cache: OrderedDict[int, HeadingFrameLQR] = OrderedDict()
         self._tube_cache: OrderedDict[tuple[Any, ...], TubeSet] = OrderedDict()
+        self._tube_memo: _TubeMemo | None = None  # the last robust query (_remember_tube)
         self._ws = QPWorkspace()
         self._buf = _Buffers()
         self._plan: _Plan | None = None
@@ -182,6 +201,21 @@ class _LTVMPC:
         See the module docstring ("Caching of Z") for the conservative quantization.
         """
         cfg = self.config
+        memo = self._tube_memo
+        if (
+            memo is not None
+            and memo.W is W
+            and memo.lo is getattr(W, "lo", None)
+            and memo.hi is getattr(W, "hi", None)
+            and memo.v_ref == float(v_ref)
+            and memo.theta_ref == float(theta_ref)
+            and self._lqr_cache.get(memo.lqr_key) is memo.tube.lqr
+            and self._tube_cache.get(memo.key) is memo.tube
+        ):
+            # the last query again (a step asks for the tube at one reference start several
+            # times): the same LQR and cache key, so the same cached tube, moved to the end
+            self._tube_cache.move_to_end(memo.key)
+            return memo.tube
         lqr = self.lqr(v_ref)
         if W is None or not self.robust:
             zt = self._zero_tubes.get(id(lqr))
@@ -205,6 +239,7 @@ class _LTVMPC:
         hit = self._tube_cache.get(key)
         if hit is not None:
             self._tube_cache.move_to_end(key)
+            self._remember_tube(v_ref, theta_ref, W, key, hit)
             return hit
         th_q = ith * cfg.heading_quantum
         T = heading_frame(th_q) if cfg.W_frame == "global" else np.eye(N_X)
@@ -235,7 +270,29 @@ class _LTVMPC:
         self._tube_cache[key] = ts
         if len(self._tube_cache) > cfg.cache_size:
             self._tube_cache.popitem(last=False)
+        self._remember_tube(v_ref, theta_ref, W, key, ts)
         return ts
+
+    def _remember_tube(
+        self, v_ref: float, theta_ref: float, W: DisturbanceLike, key: tuple[Any, ...], ts: TubeSet
+    ) -> None:
+        """Keep the last robust query of :meth:`tube`, for a box ``W`` with read-only arrays.
+
+        Such a ``W`` (e.g. ``learning.DisturbanceBound``, frozen with read-only ``lo``, ``hi``)
+        is recognized again by the identity of the object and of its two arrays.
+        """
+        lo, hi = getattr(W, "lo", None), getattr(W, "hi", None)
+        if (
+            isinstance(lo, np.ndarray)
+            and isinstance(hi, np.ndarray)
+            and not lo.flags.writeable
+            and not hi.flags.writeable
+        ):
+            cfg = self.config
+            lqr_key = round(max(float(v_ref), cfg.v_floor) / cfg.speed_quantum)
+            self._tube_memo = _TubeMemo(float(v_ref), float(theta_ref), W, lo, hi, lqr_key, key, ts)
+        else:
+            self._tube_memo = None
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -533,11 +590,13 @@ class _LTVMPC:
         )
         k0 = 0 if self.robust else 1
         if face_steps is not None:
-            # inactive faces: the row 0 <= 1 (always satisfied, never active)
-            for k in range(k0, N + 1):
-                off = (k - k0) * (n_c + 4) + np.flatnonzero(~face_steps[k])
-                ws.G[off] = 0.0
-                ws.h[off] = 1.0
+            # inactive faces: the row 0 <= 1 (always satisfied, never active); face j of step
+            # k is row (k - k0) (n_c + 4) + j, i.e. flat index i = (k - k0) n_c + j plus 4 per
+            # step before it
+            flat = np.flatnonzero(~face_steps[k0:])
+            off = flat + 4 * (flat // n_c)
+            ws.G[off] = 0.0
+            ws.h[off] = 1.0
             b_tight[~face_steps] = np.inf
         row = nrow
         for k, P in extra:
@@ -589,25 +648,31 @@ class _LTVMPC:
         n_c = A.shape[0]
         # all steps k = 1..N at once, shape (N, n_c[, ...]); the elementwise operations and the
         # reductions are those of the per-step formulas (the same floating-point results)
-        th = xr[1:, 3]
-        c = np.array([math.cos(float(t)) for t in th])[:, None]
-        sn = np.array([math.sin(float(t)) for t in th])[:, None]
-        a0, a1 = A[None, :, 0], A[None, :, 1]
-        d0 = a0 * c + a1 * sn
-        d1 = -a0 * sn + a1 * c
-        reach = T * np.maximum(xr[1:, 2], 0.0)[:, None]
-        dth = reach * d1
-        supp = d0 * kd.Zc[0] + d1 * kd.Zc[1] + dth * kd.Zc[3]
-        if kd.Zg.shape[1]:
-            Zg = np.ascontiguousarray(kd.Zg, dtype=np.float64)
-            supp = supp + generator_support_kernel(d0, d1, dth, Zg[0], Zg[1], Zg[3])
-        b_look = X_c.b - margin_N - margin_F[1:] - supp
+        th = xr[1:, 3].tolist()
+        c = np.array([math.cos(t) for t in th])
+        sn = np.array([math.sin(t) for t in th])
+        reach = T * np.maximum(xr[1:, 2], 0.0)
         G = ws.G[row : row + N * n_c].reshape(N, n_c, -1)
         np.matmul(A, S[1:, :2], out=G)
-        G += dth[:, :, None] * S[1:, None, 3]
         p = xr[1:, :2] + s[1:, :2]
-        h = b_look - np.matmul(A, p[:, :, None])[:, :, 0] - dth * s[1:, None, 3]
-        ws.h[row : row + N * n_c] = h.reshape(-1)
+        M = np.matmul(A, p[:, :, None])[:, :, 0]
+        # the direction, its support on Z, G += dth S_k[3] and h, entrywise (lookahead_kernel)
+        lookahead_kernel(
+            A,
+            np.ascontiguousarray(X_c.b, dtype=np.float64),
+            c,
+            sn,
+            reach,
+            kd.Zc,
+            kd.Zg,
+            margin_N,
+            margin_F[1:],
+            np.ascontiguousarray(S[1:, 3]),
+            np.ascontiguousarray(s[1:, 3]),
+            np.ascontiguousarray(M),
+            G,
+            ws.h[row : row + N * n_c].reshape(N, n_c),
+        )
         if face_steps is not None:
             off = row + np.flatnonzero(~face_steps[1:])
             ws.G[off] = 0.0
