@@ -252,24 +252,16 @@ def _lanelet_polys(
 def draw_map(ax: Any, ep: Any, lo: FloatArray, hi: FloatArray) -> None:
     """Lanelets near the box ``[lo, hi]`` (m): light grey, the corridor darker, and the goal."""
     others, corr = _lanelet_polys(ep, lo, hi)
-    ax.add_collection(
-        PolyCollection(
-            others,
-            facecolors=MAP_COLORS["lanelet"],
-            edgecolors=MAP_COLORS["lanelet_edge"],
-            linewidths=0.5,
-            zorder=0,
+    for polys, kind, lw, z in ((others, "lanelet", 0.5, 0.0), (corr, "corridor", 0.6, 0.5)):
+        ax.add_collection(
+            PolyCollection(
+                polys,
+                facecolors=MAP_COLORS[kind],
+                edgecolors=MAP_COLORS[f"{kind}_edge"],
+                linewidths=lw,
+                zorder=z,
+            )
         )
-    )
-    ax.add_collection(
-        PolyCollection(
-            corr,
-            facecolors=MAP_COLORS["corridor"],
-            edgecolors=MAP_COLORS["corridor_edge"],
-            linewidths=0.6,
-            zorder=0.5,
-        )
-    )
     goal = ep.goal
     for shape in goal.position_shapes:
         if isinstance(shape, Circle):
